@@ -1,0 +1,21 @@
+# HAC layers as in Levy et al. (DDPG, bounded critic, no target networks).
+H: 5                 # actions per layer window
+algo: ddpg           # ddpg | td3
+n_critics: 1         # critic ensemble size
+hidden: 64
+depth: 3
+lr_actor: 1.0e-3
+lr_critic: 1.0e-3
+gamma: 0.98
+target_tau: null     # null: no target networks (original HAC); e.g. 0.005
+policy_delay: 1
+batch_size: 256
+buffer_size: 1_000_000
+actor_reg: 0.0       # squared pre-tanh penalty on the actor
+exploration:
+  random_prob: 0.2   # uniform random action
+  noise: 0.1         # Gaussian noise, fraction of each dimension's half-range
+  lambda_test: 0.3   # subgoal-testing probability
+hindsight_goals:
+  strategy: final_future   # future | final | final_future
+  n_goals: 3

@@ -1,0 +1,31 @@
+# python train.py [env=four_rooms] [layers=3] [seed=0] [train.total_steps=...]
+defaults:
+  - env: four_rooms
+  - agent: hac
+  - logger: mlflow
+  - optional debug: null
+  - _self_
+
+layers: 3            # k, the number of HAC layers (>= 1)
+seed: 0
+device: cpu          # or cuda
+num_threads: 1       # torch threads: small MLPs run fastest on one
+
+train:
+  total_steps: 200_000       # env steps
+  num_envs: 16               # parallel envs in the batched env
+  steps_per_batch: null      # collector steps per env per batch; null: the episode limit
+  learning_starts: 2_000     # env steps before updates begin
+  updates_per_batch: 100     # gradient steps per layer after each batch
+  eval_every: 4_000          # env steps between test runs
+  eval_episodes: 50          # fixed, seeded (start, goal) pairs
+  eval_seed: 12345
+  stop_success: null         # stop once test success reaches this (e.g. 0.9); null: run to total_steps
+  checkpoint_every: 20_000   # env steps; last.pt always at the end, best.pt on a new best
+  save_buffers: false        # also store replay buffers in checkpoints (large)
+  resume: null               # a checkpoint path or an MLflow run id
+  progress: true             # progress bar
+
+hydra:
+  job:
+    chdir: false

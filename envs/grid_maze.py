@@ -1,0 +1,116 @@
+"""Grid mazes as pure tensor functions: walls, collision-free motion, free-space sampling.
+
+Coordinates: a position is ``(row, col)`` as floats; the cell ``(i, j)`` covers
+``[i, i+1) x [j, j+1)``. Everything outside the grid counts as wall.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+# "Search on the Replay Buffer"'s FourRooms layout (1 = wall), rows top to bottom.
+FOUR_ROOMS: tuple[str, ...] = (
+    "00000100000",
+    "00000100000",
+    "00000000000",
+    "00000100000",
+    "00000100000",
+    "10111100000",
+    "00000111011",
+    "00000100000",
+    "00000100000",
+    "00000000000",
+    "00000100000",
+)
+
+MAZES: dict[str, tuple[str, ...]] = {"four_rooms": FOUR_ROOMS}
+
+
+def parse_maze(rows: Sequence[str], resize_factor: int = 1) -> torch.Tensor:
+    """ASCII rows ('1'/'#' = wall, '0'/'.' = free) -> bool walls ``(n_rows, n_cols)``.
+
+    ``resize_factor`` repeats every row and column (5 turns 11x11 into 55x55).
+    """
+    if resize_factor < 1:
+        raise ValueError(f"resize_factor must be >= 1, got {resize_factor}")
+    if len(rows) == 0:
+        raise ValueError("maze map is empty: give at least one row of '0' (free) / '1' (wall)")
+    width = len(rows[0])
+    grid = []
+    for r, row in enumerate(rows):
+        if len(row) != width:
+            raise ValueError(
+                f"maze row {r} has {len(row)} cells, row 0 has {width}: all rows must be equally long"
+            )
+        bad = set(row) - set("01#.")
+        if bad:
+            raise ValueError(f"maze row {r} has characters {sorted(bad)}; use '0' or '.' (free), '1' or '#' (wall)")
+        grid.append([c in "1#" for c in row])
+    walls = torch.tensor(grid, dtype=torch.bool)
+    walls = walls.repeat_interleave(resize_factor, 0).repeat_interleave(resize_factor, 1)
+    if bool(walls.all()):
+        raise ValueError("maze map has no free cell")
+    return walls
+
+
+def is_free(walls: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """``pos (..., 2)`` -> bool ``(...)``: True where the position lies in a free cell."""
+    n_rows, n_cols = walls.shape
+    cell = torch.floor(pos).long()
+    inside = (cell[..., 0] >= 0) & (cell[..., 0] < n_rows) & (cell[..., 1] >= 0) & (cell[..., 1] < n_cols)
+    r = cell[..., 0].clamp(0, n_rows - 1)
+    c = cell[..., 1].clamp(0, n_cols - 1)
+    return inside & ~walls[r, c]
+
+
+def move(
+    walls: torch.Tensor, pos: torch.Tensor, delta: torch.Tensor, n_substeps: int, trace: bool = False
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """Move ``pos (B, 2)`` by ``delta (B, 2)`` in ``n_substeps`` substeps without crossing walls.
+
+    Each substep moves one axis at a time by ``delta / n_substeps``; an axis move that would end in a
+    wall is skipped (the point slides along walls). Since a substep is shorter than a cell and
+    axes move separately, the point never cuts a wall corner. With ``trace`` also returns every
+    intermediate position, ``(2 * n_substeps, B, 2)``.
+    """
+    step = delta / n_substeps
+    points = []
+    for _ in range(n_substeps):
+        for axis in (0, 1):
+            cand = pos.clone()
+            cand[:, axis] += step[:, axis]
+            pos = torch.where(is_free(walls, cand).unsqueeze(-1), cand, pos)
+            if trace:
+                points.append(pos)
+    return (pos, torch.stack(points)) if trace else pos
+
+
+def free_cells(walls: torch.Tensor) -> torch.Tensor:
+    """Indices ``(F, 2)`` of the free cells."""
+    return torch.nonzero(~walls)
+
+
+def sample_free(walls: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``n`` positions drawn uniformly over free space, ``(n, 2)`` float."""
+    cells = free_cells(walls)
+    idx = torch.randint(len(cells), (n,), generator=generator)
+    offset = torch.rand((n, 2), generator=generator)
+    return cells[idx].float() + offset
+
+
+def wall_rectangles(walls: torch.Tensor) -> torch.Tensor:
+    """Walls merged into horizontal runs: ``(R, 4)`` rectangles ``(r0, c0, r1, c1)``."""
+    rects = []
+    for r, row in enumerate(walls.tolist()):
+        c = 0
+        while c < len(row):
+            if row[c]:
+                start = c
+                while c < len(row) and row[c]:
+                    c += 1
+                rects.append((r, start, r + 1, c))
+            else:
+                c += 1
+    return torch.tensor(rects, dtype=torch.float32).reshape(-1, 4)

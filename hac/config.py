@@ -1,0 +1,73 @@
+"""Checks on a composed training config: bad values fail at start with a message saying what to change."""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+
+from envs.registry import ENVS
+from hac.transitions import STRATEGIES
+
+ALGOS = ("ddpg", "td3")
+
+
+class ConfigError(ValueError):
+    """A config value that cannot work; the message says which and what to give instead."""
+
+
+def _require(ok: bool, msg: str) -> None:
+    if not ok:
+        raise ConfigError(msg)
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def validate(cfg: DictConfig) -> None:
+    _require(_is_int(cfg.layers) and cfg.layers >= 1, f"layers must be an integer >= 1, got {cfg.layers!r}")
+    _require(_is_int(cfg.seed), f"seed must be an integer, got {cfg.seed!r}")
+    _require(_is_int(cfg.num_threads) and cfg.num_threads >= 1, f"num_threads must be >= 1, got {cfg.num_threads!r}")
+    dev = str(cfg.device)
+    _require(dev.split(":")[0] in ("cpu", "cuda"), f"device must be cpu or cuda[:N], got {dev!r}")
+    _require(not dev.startswith("cuda") or torch.cuda.is_available(),
+             f"device={dev} but CUDA is not available here: use device=cpu")
+
+    e = cfg.env
+    _require(e.name in ENVS, f"unknown env {e.name!r}: pick one of {sorted(ENVS)} (env=<name>)")
+    _require(_is_int(e.resize_factor) and e.resize_factor >= 1, f"env.resize_factor must be an integer >= 1, got {e.resize_factor!r}")
+    _require(e.goal_threshold > 0, f"env.goal_threshold must be > 0, got {e.goal_threshold!r}")
+    _require(e.max_steps is None or (_is_int(e.max_steps) and e.max_steps >= 1),
+             f"env.max_steps must be null or an integer >= 1, got {e.max_steps!r}")
+    _require(e.action_noise >= 0, f"env.action_noise must be >= 0, got {e.action_noise!r}")
+
+    a = cfg.agent
+    _require(_is_int(a.H) and a.H >= 1, f"agent.H must be an integer >= 1, got {a.H!r}")
+    _require(a.algo in ALGOS, f"agent.algo must be one of {ALGOS}, got {a.algo!r}")
+    _require(_is_int(a.n_critics) and a.n_critics >= 1, f"agent.n_critics must be >= 1, got {a.n_critics!r}")
+    _require(a.algo != "td3" or a.n_critics >= 2, f"agent.algo=td3 needs agent.n_critics >= 2, got {a.n_critics}")
+    _require(0 < a.gamma <= 1, f"agent.gamma must be in (0, 1], got {a.gamma!r}")
+    _require(a.target_tau is None or 0 < a.target_tau <= 1, f"agent.target_tau must be null or in (0, 1], got {a.target_tau!r}")
+    _require(_is_int(a.policy_delay) and a.policy_delay >= 1, f"agent.policy_delay must be >= 1, got {a.policy_delay!r}")
+    for name in ("hidden", "depth", "batch_size", "buffer_size"):
+        v = a[name]
+        _require(_is_int(v) and v >= 1, f"agent.{name} must be an integer >= 1, got {v!r}")
+    _require(a.lr_actor > 0 and a.lr_critic > 0, "agent.lr_actor and agent.lr_critic must be > 0")
+    _require(a.actor_reg >= 0, f"agent.actor_reg must be >= 0, got {a.actor_reg!r}")
+    x = a.exploration
+    for name in ("random_prob", "lambda_test"):
+        _require(0 <= x[name] <= 1, f"agent.exploration.{name} is a probability: give a value in [0, 1], got {x[name]!r}")
+    _require(x.noise >= 0, f"agent.exploration.noise must be >= 0, got {x.noise!r}")
+    h = a.hindsight_goals
+    _require(h.strategy in STRATEGIES, f"agent.hindsight_goals.strategy must be one of {STRATEGIES}, got {h.strategy!r}")
+    _require(_is_int(h.n_goals) and h.n_goals >= 0, f"agent.hindsight_goals.n_goals must be >= 0, got {h.n_goals!r}")
+
+    t = cfg.train
+    for name in ("total_steps", "num_envs", "eval_every", "eval_episodes", "checkpoint_every"):
+        _require(_is_int(t[name]) and t[name] >= 1, f"train.{name} must be an integer >= 1, got {t[name]!r}")
+    for name in ("learning_starts", "updates_per_batch"):
+        _require(_is_int(t[name]) and t[name] >= 0, f"train.{name} must be an integer >= 0, got {t[name]!r}")
+    _require(t.steps_per_batch is None or (_is_int(t.steps_per_batch) and t.steps_per_batch >= 1),
+             f"train.steps_per_batch must be null or an integer >= 1, got {t.steps_per_batch!r}")
+    _require(t.stop_success is None or 0 < t.stop_success <= 1, f"train.stop_success must be null or in (0, 1], got {t.stop_success!r}")
+    _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")

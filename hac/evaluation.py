@@ -1,0 +1,51 @@
+"""Test episodes: the hierarchy without noise or subgoal testing, on fixed (start, goal) pairs."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import step_mdp
+
+from hac import keys
+from hac.policy import HierarchicalPolicy
+
+
+class EvalResult(NamedTuple):
+    success_rate: float
+    success: torch.Tensor  # (N,) bool, goal reached within the episode's limit
+    steps: torch.Tensor  # (N,) steps taken (the limit where the goal was missed)
+
+
+def test_pairs(sample_free, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` seeded (start, goal) pairs drawn uniformly over free space: ``(n, 2), (n, 2)``."""
+    g = torch.Generator().manual_seed(seed)
+    return sample_free(n, g), sample_free(n, g)
+
+
+@torch.no_grad()
+def run_test_episodes(policy: HierarchicalPolicy, env, starts: torch.Tensor, goals: torch.Tensor,
+                      max_steps: int) -> EvalResult:
+    """Run one episode per pair in ``env`` (a transformed env whose batch size is ``len(starts)``)."""
+    was_exploring = policy.explore
+    policy.explore = False
+    try:
+        n = starts.shape[0]
+        td = env.reset(TensorDict({keys.RESET_START: starts, keys.RESET_GOAL: goals}, batch_size=[n],
+                                  device=env.device))
+        success = torch.zeros(n, dtype=torch.bool, device=env.device)
+        done = torch.zeros(n, dtype=torch.bool, device=env.device)
+        steps = torch.full((n,), max_steps, dtype=torch.long, device=env.device)
+        for t in range(max_steps):
+            td = env.step(policy(td))
+            term = td.get((keys.NEXT, keys.TERMINATED)).reshape(n) & ~done
+            success |= term
+            steps = torch.where(term, t + 1, steps)
+            done |= td.get((keys.NEXT, keys.DONE)).reshape(n)
+            if bool(done.all()):
+                break
+            td = step_mdp(td)
+        return EvalResult(float(success.float().mean()), success.cpu(), steps.cpu())
+    finally:
+        policy.explore = was_exploring

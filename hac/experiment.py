@@ -1,0 +1,72 @@
+"""From a composed Hydra config to a training run (what ``train.py`` calls)."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
+from hac.checkpoint import load_checkpoint
+from hac.config import validate
+from hac.evaluation import test_pairs
+from hac.factory import (episode_limit, make_agent, make_env, make_hindsight_goals, make_policy,
+                         with_policy_state)
+from hac.training import Trainer, TrainResult
+
+
+def _resume_path(resume: str, tracking_uri: str | None, out_dir: Path) -> Path:
+    if Path(resume).is_file():
+        return Path(resume)
+    if any(sep in resume for sep in ("/", "\\")) or resume.endswith(".pt"):
+        raise FileNotFoundError(f"train.resume={resume!r}: no such checkpoint file")
+    return download_run_checkpoint(resume, tempfile.mkdtemp(dir=out_dir), tracking_uri)
+
+
+def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
+    validate(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.num_threads)
+    torch.manual_seed(cfg.seed)
+    limit = episode_limit(cfg)
+    t = cfg.train
+    env = make_env(cfg, t.num_envs, cfg.seed)
+    eval_env_base = make_env(cfg, t.eval_episodes, cfg.seed + 7)
+    agent = make_agent(cfg, env.spaces, cfg.seed)
+    policy = make_policy(cfg, agent, cfg.seed)
+    starts, goals = test_pairs(eval_env_base.sample_free, t.eval_episodes, t.eval_seed)
+
+    resume_state, resume_path = None, None
+    if t.resume is not None:
+        tmp_uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
+        resume_path = _resume_path(str(t.resume), tmp_uri, out_dir)
+        resume_state = load_checkpoint(resume_path, map_location=cfg.device)
+
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    if cfg.logger.backend == "mlflow":
+        tracker = MlflowTracker(
+            experiment=cfg.logger.experiment or cfg.env.name, params=resolved, tracking_uri=cfg.logger.tracking_uri,
+            run_name=cfg.logger.run_name, resume_run_id=resume_state.get("run_id") if resume_state else None,
+            tags={"env": cfg.env.name, "layers": str(cfg.layers), "seed": str(cfg.seed)},
+        )
+        tracker.log_artifact(out_dir / "config.yaml")
+    else:
+        tracker = NullTracker()
+    generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
+    generators.update({f"buffer{la.index}": la.generator for la in agent.layers})
+    trainer = Trainer(
+        agent=agent, policy=policy, train_env=with_policy_state(env, policy),
+        eval_env=with_policy_state(eval_env_base, policy), test_starts=starts, test_goals=goals,
+        her=make_hindsight_goals(cfg), total_steps=t.total_steps, steps_per_batch=t.steps_per_batch or limit,
+        learning_starts=t.learning_starts, updates_per_batch=t.updates_per_batch, eval_every=t.eval_every,
+        checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
+        generators=generators, config=resolved, stop_success=t.stop_success, save_buffers=t.save_buffers,
+        progress=t.progress,
+    )
+    if resume_state is not None:
+        trainer.load_state(resume_state)
+    return trainer.run()

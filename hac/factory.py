@@ -1,0 +1,56 @@
+"""``make_*`` factories: the only code below the entry points that reads the Hydra config."""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import Compose, InitTracker, TensorDictPrimer, TransformedEnv
+
+from envs.registry import ENVS
+from hac.agent import HACAgent
+from hac.layer import HACLayer
+from hac.loss import LossConfig
+from hac.policy import Exploration, HierarchicalPolicy
+from hac.transitions import HindsightGoals
+
+
+def episode_limit(cfg: DictConfig) -> int:
+    """The env's step limit: ``env.max_steps``, or H ** layers (what the hierarchy can take)."""
+    return int(cfg.env.max_steps) if cfg.env.max_steps is not None else int(cfg.agent.H) ** int(cfg.layers)
+
+
+def make_env(cfg: DictConfig, num_envs: int, seed: int):
+    e = cfg.env
+    return ENVS[e.name](map=e.map, resize_factor=e.resize_factor, num_envs=num_envs, max_steps=episode_limit(cfg),
+                        goal_threshold=e.goal_threshold, n_substeps=e.n_substeps, action_noise=e.action_noise,
+                        seed=seed, device=cfg.device)
+
+
+def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
+    a, k = cfg.agent, int(cfg.layers)
+    loss = LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg)
+    layers = []
+    for i in range(k):
+        layers.append(HACLayer(
+            index=i, state_box=spaces.state, goal_box=spaces.goal if i == k - 1 else spaces.subgoal,
+            action_box=spaces.action if i == 0 else spaces.subgoal, H=a.H, loss=loss, n_critics=a.n_critics,
+            hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic, target_tau=a.target_tau,
+            policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size, device=cfg.device,
+            generator=torch.Generator(device=cfg.device).manual_seed(seed + 100 + i),
+        ))
+    return HACAgent(layers, spaces, a.H)
+
+
+def make_policy(cfg: DictConfig, agent: HACAgent, seed: int) -> HierarchicalPolicy:
+    x = cfg.agent.exploration
+    return HierarchicalPolicy(agent, Exploration(x.random_prob, x.noise, x.lambda_test),
+                              generator=torch.Generator(device=cfg.device).manual_seed(seed + 1))
+
+
+def make_hindsight_goals(cfg: DictConfig) -> HindsightGoals:
+    return HindsightGoals(cfg.agent.hindsight_goals.strategy, cfg.agent.hindsight_goals.n_goals)
+
+
+def with_policy_state(env, policy: HierarchicalPolicy) -> TransformedEnv:
+    """The env plus ``is_init`` and the policy's carried per-layer state (reset to zeros)."""
+    return TransformedEnv(env, Compose(InitTracker(), TensorDictPrimer(policy.state_spec(env.batch_size))))

@@ -1,0 +1,106 @@
+"""One HAC layer: a goal-conditioned actor-critic with its own TorchRL replay buffer."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from envs.spaces import Box
+from hac.loss import LossConfig, actor_loss, critic_loss
+from hac.networks import Actor, BoundedCritic
+
+
+class HACLayer(nn.Module):
+    """Layer ``i``: ``pi_i(s, g) -> a`` and ``Q_i(s, g, a)`` in [-H, 0], trained off-policy.
+
+    ``goal_box`` is G for the top layer and V below; ``action_box`` is A for layer 0 and V above.
+    ``target_tau`` None means no target networks (as in the original HAC); a value in (0, 1]
+    keeps Polyak-averaged copies (TD3 uses 0.005). ``policy_delay`` updates the actor every that
+    many critic updates (TD3: 2).
+    """
+
+    def __init__(
+        self,
+        index: int,
+        state_box: Box,
+        goal_box: Box,
+        action_box: Box,
+        H: int,
+        loss: LossConfig,
+        n_critics: int = 1,
+        hidden: int = 64,
+        depth: int = 3,
+        lr_actor: float = 1e-3,
+        lr_critic: float = 1e-3,
+        target_tau: float | None = None,
+        policy_delay: int = 1,
+        buffer_size: int = 1_000_000,
+        batch_size: int = 1024,
+        device: str | torch.device = "cpu",
+        generator: torch.Generator | None = None,
+    ):
+        super().__init__()
+        self.index, self.H, self.loss_cfg = index, H, loss
+        self.goal_box, self.action_box = goal_box, action_box
+        self.actor = Actor(state_box, goal_box, action_box, hidden, depth)
+        self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth)
+        self.target_tau = target_tau
+        if target_tau is not None:
+            self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
+            self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.to(device)
+        fused = torch.device(device).type in ("cpu", "cuda")  # one kernel per step: ~20% faster updates
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=lr_actor, fused=fused)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=lr_critic, fused=fused)
+        self.policy_delay = policy_delay
+        self.generator = generator
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(buffer_size, device=device), batch_size=batch_size, generator=generator
+        )
+        self.n_updates = 0
+
+    def pi(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        """``(B, dim S), (B, dim goal) -> (B, dim action)``"""
+        return self.actor(s, g)
+
+    def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
+        """``(B,)`` Q value (ensemble ``mean`` or ``min``; ``None`` keeps ``(n, B)``)."""
+        q = self.critic(s, g, a)
+        if reduce is None:
+            return q
+        return q.min(0).values if reduce == "min" else q.mean(0)
+
+    def update(self) -> dict[str, float]:
+        """One gradient step on a sampled batch; returns tensors of the step's statistics."""
+        batch = self.buffer.sample()
+        t_actor = self.target_actor if self.target_tau is not None else self.actor
+        t_critic = self.target_critic if self.target_tau is not None else self.critic
+        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, self.generator)
+        self.critic_opt.zero_grad(set_to_none=True)
+        c_loss.backward()
+        self.critic_opt.step()
+        self.n_updates += 1
+        stats = {"critic_loss": c_loss.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
+        if self.n_updates % self.policy_delay == 0:
+            a_loss = actor_loss(self.actor, self.critic, batch, self.loss_cfg)
+            self.actor_opt.zero_grad(set_to_none=True)
+            a_loss.backward()
+            self.actor_opt.step()
+            stats["actor_loss"] = a_loss.detach()
+            if self.target_tau is not None:
+                self._polyak()
+        return stats
+
+    @torch.no_grad()
+    def _polyak(self) -> None:
+        for net, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
+            for p, tp in zip(net.parameters(), target.parameters()):
+                tp.lerp_(p, self.target_tau)
+
+    def add(self, transitions: TensorDict) -> None:
+        if transitions.numel() > 0:
+            self.buffer.extend(transitions)

@@ -1,0 +1,54 @@
+"""The bounded-Q actor-critic losses of one HAC layer (DDPG as in the original, or TD3).
+
+Pure functions of the networks and a batch; the Bellman target is clipped to [-H, 0].
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from hac import keys
+
+
+class LossConfig(NamedTuple):
+    gamma: float = 0.98
+    algo: str = "ddpg"  # "ddpg": mean over the critic ensemble; "td3": min, with target smoothing
+    target_noise: float = 0.2  # TD3: std of target-policy noise, as a fraction of the action half-range
+    target_noise_clip: float = 0.5
+    actor_reg: float = 0.0  # weight of the squared pre-tanh activation (keeps the actor off its bounds)
+
+
+def bellman_target(reward: torch.Tensor, done: torch.Tensor, next_q: torch.Tensor, gamma: float, H: int) -> torch.Tensor:
+    """``y = clip(r + gamma * (1 - done) * Q(s', g, pi(s', g)), -H, 0)``, all ``(B,)``."""
+    return (reward + gamma * (1.0 - done.float()) * next_q).clamp(-float(H), 0.0)
+
+
+def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: int, generator=None):
+    """Mean squared TD error over the ensemble; returns ``(loss, q (n, B), y (B,))``."""
+    s, g, a = batch[keys.T_STATE], batch[keys.T_GOAL], batch[keys.T_ACTION]
+    s2 = batch[keys.T_NEXT_STATE]
+    with torch.no_grad():
+        a2 = target_actor(s2, g)
+        if cfg.algo == "td3":
+            half = target_actor.a_h
+            noise = torch.randn(a2.shape, generator=generator, device=a2.device) * cfg.target_noise
+            noise = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip) * half
+            a2 = torch.maximum(torch.minimum(a2 + noise, target_actor.a_c + half), target_actor.a_c - half)
+        q2 = target_critic(s2, g, a2)
+        q2 = q2.min(0).values if cfg.algo == "td3" else q2.mean(0)
+        y = bellman_target(batch[keys.T_REWARD].reshape(-1), batch[keys.T_DONE].reshape(-1), q2, cfg.gamma, H)
+    q = critic(s, g, a)
+    return ((q - y.unsqueeze(0)) ** 2).mean(1).sum(), q, y
+
+
+def actor_loss(actor, critic, batch, cfg: LossConfig):
+    """``-mean Q(s, g, pi(s, g))`` (mean over the ensemble) plus the optional pre-tanh penalty."""
+    s, g = batch[keys.T_STATE], batch[keys.T_GOAL]
+    pre = actor.pre_tanh(s, g)
+    a = actor.a_c + actor.a_h * torch.tanh(pre)
+    loss = -critic(s, g, a).mean()
+    if cfg.actor_reg > 0:
+        loss = loss + cfg.actor_reg * (pre**2).mean()
+    return loss

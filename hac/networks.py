@@ -1,0 +1,84 @@
+"""Actor and bounded critic of one HAC layer (Levy et al. 2019: 3x64 ReLU MLPs).
+
+Inputs are rescaled to [-1, 1] from each space's bounds, so one learning rate suits mazes of any
+size. The critic ensemble is one batched MLP (weights ``(n, in, out)``), so n critics cost one call.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from envs.spaces import Box
+
+
+def normalize(x: torch.Tensor, box: Box) -> torch.Tensor:
+    """Map ``x`` from ``box`` to [-1, 1]."""
+    return (x - box.center) / box.half_range
+
+
+class EnsembleMLP(nn.Module):
+    """``n`` independent ReLU MLPs evaluated in one batched matmul: ``(..., in) -> (n, ..., out)``."""
+
+    def __init__(self, n: int, in_dim: int, out_dim: int, hidden: int, depth: int):
+        super().__init__()
+        dims = [in_dim] + [hidden] * depth + [out_dim]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for d_in, d_out in zip(dims[:-1], dims[1:]):
+            bound = 1.0 / math.sqrt(d_in)
+            self.weights.append(nn.Parameter(torch.empty(n, d_in, d_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(n, 1, d_out).uniform_(-bound, bound)))
+        self.n = n
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch = x.shape[:-1]
+        h = x.reshape(1, -1, x.shape[-1]).expand(self.n, -1, -1)
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(b, h, w)
+            if k < last:
+                h = torch.relu(h)
+        return h.reshape(self.n, *batch, h.shape[-1])
+
+
+class Actor(nn.Module):
+    """``pi(s, g)``: tanh output scaled to the action box (primitive actions or subgoals)."""
+
+    def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3):
+        super().__init__()
+        self.state_box, self.goal_box, self.action_box = state, goal, action
+        self.net = EnsembleMLP(1, state.dim + goal.dim, action.dim, hidden, depth)
+        for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
+                        ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
+            self.register_buffer(name, t.clone().float())
+
+    def pre_tanh(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h], -1)
+        return self.net(x)[0]
+
+    def forward(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        return self.a_c + self.a_h * torch.tanh(self.pre_tanh(s, g))
+
+
+class BoundedCritic(nn.Module):
+    """``Q(s, g, a) = -H * sigmoid(x + q_offset)`` in (-H, 0), for an ensemble of ``n`` critics.
+
+    ``q_offset = -ln(H / 0.067 - 1)`` makes an untrained critic read about -0.067: optimistic,
+    as in the original HAC code. Returns ``(n, ...)``.
+    """
+
+    def __init__(self, state: Box, goal: Box, action: Box, H: int, n: int = 1, hidden: int = 64, depth: int = 3):
+        super().__init__()
+        self.H = H
+        self.q_offset = -math.log(H / 0.067 - 1.0)
+        self.net = EnsembleMLP(n, state.dim + goal.dim + action.dim, 1, hidden, depth)
+        for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
+                        ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
+            self.register_buffer(name, t.clone().float())
+
+    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h, (a - self.a_c) / self.a_h], -1)
+        return -self.H * torch.sigmoid(self.net(x)[..., 0] + self.q_offset)

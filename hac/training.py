@@ -1,0 +1,180 @@
+"""The HAC training loop: TorchRL collector -> per-layer transitions -> replay buffers -> updates."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import torch
+from torchrl.collectors import Collector
+from tqdm.auto import tqdm
+
+from hac.agent import HACAgent
+from hac.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from hac.evaluation import run_test_episodes
+from hac.policy import HierarchicalPolicy
+from hac.transitions import HindsightGoals, layer_transitions
+
+
+class CurvePoint(NamedTuple):
+    env_steps: int
+    wall_time: float
+    success: float
+
+
+class TrainResult(NamedTuple):
+    curve: list[CurvePoint]
+    env_steps: int
+    wall_time: float
+    best_success: float
+    last_checkpoint: Path
+    run_id: str | None
+
+
+class Trainer:
+    """Runs training; every argument is explicit (the entry point reads the config).
+
+    ``make_collector_env`` / ``eval_env`` are TransformedEnvs carrying the policy state;
+    ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair).
+    """
+
+    def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, train_env, eval_env,
+                 test_starts: torch.Tensor, test_goals: torch.Tensor, her: HindsightGoals,
+                 total_steps: int, steps_per_batch: int, learning_starts: int, updates_per_batch: int,
+                 eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
+                 tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
+                 stop_success: float | None = None, save_buffers: bool = False, progress: bool = True,
+                 on_eval: Callable[[CurvePoint], None] | None = None):
+        self.agent, self.policy, self.train_env, self.eval_env = agent, policy, train_env, eval_env
+        self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
+        self.total_steps, self.steps_per_batch = total_steps, steps_per_batch
+        self.learning_starts, self.updates_per_batch = learning_starts, updates_per_batch
+        self.eval_every, self.checkpoint_every, self.episode_limit = eval_every, checkpoint_every, episode_limit
+        self.out_dir = Path(out_dir)
+        self.tracker, self.generators, self.config = tracker, generators, config or {}
+        self.stop_success, self.save_buffers, self.progress, self.on_eval = stop_success, save_buffers, progress, on_eval
+        self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
+        self.curve: list[CurvePoint] = []
+        self._next_eval, self._next_ckpt = 0, checkpoint_every
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        layers = self.agent.layers
+        state = {
+            "agent": self.agent.state_dict(),
+            "optim": [{"actor": la.actor_opt.state_dict(), "critic": la.critic_opt.state_dict(),
+                       "n_updates": la.n_updates} for la in layers],
+            "counters": {"env_steps": self.env_steps, "wall_time": self.wall_time, "best_success": self.best_success,
+                         "next_eval": self._next_eval, "next_ckpt": self._next_ckpt},
+            "curve": [tuple(p) for p in self.curve],
+            "rng": rng_state(self.generators),
+            "config": self.config,
+            "run_id": self.tracker.run_id,
+        }
+        if self.save_buffers:
+            state["buffers"] = [la.buffer.state_dict() for la in layers]
+        return state
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        for la, opt in zip(self.agent.layers, state["optim"]):
+            la.actor_opt.load_state_dict(opt["actor"])
+            la.critic_opt.load_state_dict(opt["critic"])
+            la.n_updates = opt["n_updates"]
+        c = state["counters"]
+        self.env_steps, self.wall_time, self.best_success = c["env_steps"], c["wall_time"], c["best_success"]
+        self._next_eval, self._next_ckpt = c["next_eval"], c["next_ckpt"]
+        self.curve = [CurvePoint(*p) for p in state["curve"]]
+        set_rng_state(self.generators, state["rng"])
+        for la, buf in zip(self.agent.layers, state.get("buffers", [])):
+            la.buffer.load_state_dict(buf)
+
+    def resume_from(self, path: str | Path) -> None:
+        self.load_state(load_checkpoint(path, map_location=next(self.agent.parameters()).device))
+
+    def _checkpoint(self, name: str) -> Path:
+        path = save_checkpoint(self.state(), self.out_dir / "checkpoints" / f"{name}.pt")
+        self.tracker.log_artifact(path, "checkpoints")
+        return path
+
+    # -- the loop ------------------------------------------------------------------------------
+    def _evaluate(self) -> float:
+        res = run_test_episodes(self.policy, self.eval_env, self.test_starts, self.test_goals, self.episode_limit)
+        point = CurvePoint(self.env_steps, self.wall_time, res.success_rate)
+        self.curve.append(point)
+        self.tracker.log_metrics({"test/success": res.success_rate,
+                                  "test/steps_mean": float(res.steps.float().mean())}, self.env_steps)
+        if self.on_eval is not None:
+            self.on_eval(point)
+        if res.success_rate > self.best_success:
+            self.best_success = res.success_rate
+            save_checkpoint(self.state(), self.out_dir / "checkpoints" / "best.pt")
+        return res.success_rate
+
+    def _update(self) -> dict[str, float]:
+        metrics = {}
+        for la in self.agent.layers:
+            if len(la.buffer) < la.buffer._batch_size:
+                continue
+            stats = [la.update() for _ in range(self.updates_per_batch)]
+            for name in stats[0]:
+                vals = [s[name] for s in stats if name in s]
+                metrics[f"layer{la.index}/{name}"] = float(torch.stack(vals).mean())
+        return metrics
+
+    def run(self) -> TrainResult:
+        n_envs = self.train_env.batch_size.numel()
+        collector = Collector(self.train_env, self.policy, frames_per_batch=n_envs * self.steps_per_batch,
+                              total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False)
+        bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
+                   dynamic_ncols=True)
+        success = self.curve[-1].success if self.curve else float("nan")
+        status = "FINISHED"
+        try:
+            if self.env_steps >= self._next_eval:
+                success = self._evaluate()
+                self._next_eval = self.env_steps + self.eval_every
+            t_last = time.perf_counter()
+            for frames in collector:
+                t_collect = time.perf_counter() - t_last
+                for i in range(self.agent.k):
+                    self.agent.layers[i].add(layer_transitions(frames, i, self.agent, self.her,
+                                                               self.generators.get("her")))
+                new_steps = frames.numel()
+                self.env_steps += new_steps
+                metrics = self._update() if self.env_steps >= self.learning_starts else {}
+                now = time.perf_counter()
+                self.wall_time += now - t_last
+                metrics.update({"perf/env_steps_per_s": new_steps / max(now - t_last, 1e-9),
+                                "perf/collect_steps_per_s": new_steps / max(t_collect, 1e-9),
+                                "perf/wall_time": self.wall_time})
+                for la in self.agent.layers:
+                    metrics[f"layer{la.index}/buffer"] = len(la.buffer)
+                self.tracker.log_metrics(metrics, self.env_steps)
+                if self.env_steps >= self._next_eval:
+                    t_eval = time.perf_counter()
+                    success = self._evaluate()
+                    self.wall_time += time.perf_counter() - t_eval
+                    self._next_eval = self.env_steps + self.eval_every
+                bar.update(new_steps)
+                bar.set_postfix(success=f"{success:.2f}", steps_per_s=f"{metrics['perf/env_steps_per_s']:.0f}")
+                if self.env_steps >= self._next_ckpt:
+                    self._checkpoint("last")
+                    self._next_ckpt = self.env_steps + self.checkpoint_every
+                t_last = time.perf_counter()
+                if self.env_steps >= self.total_steps or (self.stop_success is not None and success >= self.stop_success):
+                    break
+        except BaseException:
+            status = "KILLED"
+            raise
+        finally:
+            collector.shutdown()
+            bar.close()
+            last = self._checkpoint("last")
+            best = self.out_dir / "checkpoints" / "best.pt"
+            if best.exists():
+                self.tracker.log_artifact(best, "checkpoints")
+            self.tracker.close(status)
+        return TrainResult(self.curve, self.env_steps, self.wall_time, self.best_success, last, self.tracker.run_id)

@@ -1,0 +1,19 @@
+"""Train a k-layer HAC: ``python train.py [env=four_rooms] [layers=3] [seed=0] ...``"""
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+
+@hydra.main(config_path="conf", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    from hac.experiment import train_from_config
+
+    result = train_from_config(cfg, HydraConfig.get().runtime.output_dir)
+    print(f"env steps {result.env_steps}  wall {result.wall_time:.1f}s  best test success {result.best_success:.2f}"
+          f"  checkpoint {result.last_checkpoint}")
+    return result.best_success
+
+
+if __name__ == "__main__":
+    main()
