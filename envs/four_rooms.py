@@ -3,7 +3,7 @@
 Batch size = number of parallel envs. Observation = position ``(row, col)``; the goal is a
 position too. Reward -1 per step, 0 (and terminated) when every coordinate is within
 ``goal_threshold`` of the goal; truncated after ``max_steps``. Resets can be partial (``_reset``
-mask) and can be given explicit starts / goals (``reset_start`` / ``reset_goal`` keys).
+mask) and can be given explicit starts / goals for the next reset (``queue_reset``).
 """
 
 from __future__ import annotations
@@ -71,6 +71,7 @@ class PointMazeEnv(EnvBase):
         self._pos = torch.zeros(num_envs, 2, device=self.device)
         self._goal = torch.zeros(num_envs, 2, device=self.device)
         self._steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        self._queued: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)
 
     def _make_specs(self, hi: torch.Tensor) -> None:
         b = self.batch_size
@@ -95,6 +96,21 @@ class PointMazeEnv(EnvBase):
     def sample_free(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         return sample_free(self.walls, n, generator or self.rng).to(self.device)
 
+    def queue_reset(self, start: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> None:
+        """Use these ``(num_envs, 2)`` starts / goals at the next reset (then sample again).
+
+        Goes through any TorchRL transform stack, which forwards only reset keys to ``_reset``.
+        """
+        for name, x in (("start", start), ("goal", goal)):
+            if x is None:
+                continue
+            if tuple(x.shape) != (*self.batch_size, 2):
+                raise ValueError(f"queue_reset {name} must have shape {(*self.batch_size, 2)}, got {tuple(x.shape)}")
+            if not bool(is_free(self.walls, x.to(self.device)).all()):
+                raise ValueError(f"queue_reset {name} holds a position inside a wall or outside the maze")
+        self._queued = (None if start is None else start.to(self.device, torch.float32),
+                        None if goal is None else goal.to(self.device, torch.float32))
+
     def _obs(self) -> TensorDict:
         return TensorDict(
             {keys.OBS: self._pos.clone(), keys.ACHIEVED_GOAL: self._pos.clone(), keys.DESIRED_GOAL: self._goal.clone()},
@@ -103,25 +119,13 @@ class PointMazeEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         mask = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
-        start = goal = None
-        if tensordict is not None:
-            if "_reset" in tensordict.keys():
-                mask = tensordict.get("_reset").reshape(self.batch_size)
-            start = tensordict.get(keys.RESET_START, None)
-            goal = tensordict.get(keys.RESET_GOAL, None)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self.batch_size)
+        start, goal = self._queued
+        self._queued = (None, None)
         n = int(mask.sum())
-        if start is None:
-            new_start = self.sample_free(n)
-        else:
-            new_start = start[mask].to(self.device, torch.float32)
-            if not bool(is_free(self.walls, new_start).all()):
-                raise ValueError("reset_start holds a position inside a wall or outside the maze")
-        if goal is None:
-            new_goal = self.sample_free(n)
-        else:
-            new_goal = goal[mask].to(self.device, torch.float32)
-            if not bool(is_free(self.walls, new_goal).all()):
-                raise ValueError("reset_goal holds a position inside a wall or outside the maze")
+        new_start = self.sample_free(n) if start is None else start[mask]
+        new_goal = self.sample_free(n) if goal is None else goal[mask]
         self._pos[mask] = new_start
         self._goal[mask] = new_goal
         self._steps[mask] = 0

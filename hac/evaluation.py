@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 
 from hac import keys
@@ -27,13 +26,14 @@ def test_pairs(sample_free, n: int, seed: int) -> tuple[torch.Tensor, torch.Tens
 @torch.no_grad()
 def run_test_episodes(policy: HierarchicalPolicy, env, starts: torch.Tensor, goals: torch.Tensor,
                       max_steps: int) -> EvalResult:
-    """Run one episode per pair in ``env`` (a transformed env whose batch size is ``len(starts)``)."""
+    """Run one episode per pair in ``env`` (a transformed env whose batch size is ``len(starts)``
+    and whose base env has ``queue_reset``)."""
     was_exploring = policy.explore
     policy.explore = False
     try:
         n = starts.shape[0]
-        td = env.reset(TensorDict({keys.RESET_START: starts, keys.RESET_GOAL: goals}, batch_size=[n],
-                                  device=env.device))
+        env.base_env.queue_reset(starts, goals)
+        td = env.reset()
         success = torch.zeros(n, dtype=torch.bool, device=env.device)
         done = torch.zeros(n, dtype=torch.bool, device=env.device)
         steps = torch.full((n,), max_steps, dtype=torch.long, device=env.device)

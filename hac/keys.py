@@ -10,8 +10,6 @@ TERMINATED = "terminated"
 TRUNCATED = "truncated"
 NEXT = "next"
 IS_INIT = "is_init"
-RESET_START = "reset_start"  # optional (B, 2) start positions given to reset()
-RESET_GOAL = "reset_goal"  # optional (B, 2) goals given to reset()
 
 # Per-layer state of the hierarchical policy, carried from step to step by the collector.
 HAC = "hac"

@@ -3,7 +3,8 @@
 Frames are ``(B, T)`` TensorDicts from a collector that resets at each batch (every row starts
 an episode at t = 0), holding the env keys and the policy's per-layer keys (``keys.layer_key``).
 For layer i, an *action* starts at a step where ``new_i`` is set and ends the step before the
-next start (or at an episode end); an action still running at the batch end is dropped.
+next start (or at an episode end); an action of a layer above 0 still running at the batch end
+is dropped.
 
 From the completed actions of layer i come (Levy et al. 2019):
 - hindsight action transitions: for i > 0 the action is replaced by the subgoal actually reached
@@ -65,7 +66,8 @@ def layer_actions(frames: TensorDict, i: int) -> LayerActions:
     B, T = new.shape
     done = frames.get((keys.NEXT, keys.DONE)).reshape(B, T)
     nxt = next_start(new)
-    complete = new & ((nxt < T) | done[:, -1:])
+    # a layer-0 action lasts one step; above, the end is known once the next start or the episode end is seen
+    complete = new if i == 0 else new & ((nxt < T) | done[:, -1:])
     t1 = (nxt - 1).clamp(max=T - 1)
     b_idx, t0 = torch.nonzero(complete, as_tuple=True)
     t_end = t1[b_idx, t0]

@@ -1,0 +1,80 @@
+import heapq
+import math
+
+import pytest
+import torch
+
+from envs.geodesic import GeodesicDistance
+from envs.grid_maze import FOUR_ROOMS, is_free, parse_maze, sample_free
+
+
+@pytest.fixture(scope="module")
+def geo():
+    return GeodesicDistance(parse_maze(FOUR_ROOMS))
+
+
+def test_known_pairs(geo):
+    p = torch.tensor([[0.5, 0.5], [2.5, 0.5], [0.5, 0.5], [7.5, 7.5]])
+    q = torch.tensor([[3.5, 4.5], [2.5, 10.5], [0.5, 10.5], [7.5, 7.5]])
+    d = geo(p, q)
+    assert d[0] == pytest.approx(5.0, abs=1e-5)  # same room: straight line
+    assert d[1] == pytest.approx(10.0, abs=1e-5)  # row 2 is open end to end
+    # around the wall through the door cell (2, 5): corners (2, 5) and (2, 6)
+    assert d[2] == pytest.approx(2 * math.hypot(1.5, 4.5) + 1.0, abs=1e-5)
+    assert d[3] == 0.0
+
+
+def test_symmetric_and_scales_with_resize(geo):
+    g = torch.Generator().manual_seed(0)
+    walls = parse_maze(FOUR_ROOMS)
+    p, q = sample_free(walls, 200, g), sample_free(walls, 200, g)
+    d = geo(p, q)
+    assert torch.allclose(d, geo(q, p), atol=1e-4)
+    geo5 = GeodesicDistance(parse_maze(FOUR_ROOMS, 5))
+    assert torch.allclose(geo5(p * 5, q * 5), 5 * d, rtol=1e-4, atol=1e-3)
+
+
+def test_points_in_walls_are_infinite(geo):
+    d = geo(torch.tensor([[0.5, 5.5], [0.5, 0.5]]), torch.tensor([[0.5, 0.5], [-1.0, 0.5]]))
+    assert torch.isinf(d).all()
+
+
+def _grid_dijkstra(walls, res, src, dst):
+    """Reference: 8-connected Dijkstra over a fine grid of cell-subdivision centres (an upper bound)."""
+    n_r, n_c = walls.shape[0] * res, walls.shape[1] * res
+    free = ~walls.repeat_interleave(res, 0).repeat_interleave(res, 1)
+    s = tuple((src * res).long().tolist())
+    t = tuple((dst * res).long().tolist())
+    dist = {s: 0.0}
+    heap = [(0.0, s)]
+    while heap:
+        d, (r, c) = heapq.heappop(heap)
+        if (r, c) == t:
+            break
+        if d > dist[(r, c)]:
+            continue
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if (dr or dc) and 0 <= rr < n_r and 0 <= cc < n_c and free[rr, cc]:
+                    if dr and dc and not (free[r + dr, c] and free[r, c + dc]):
+                        continue
+                    nd = d + math.hypot(dr, dc) / res
+                    if nd < dist.get((rr, cc), float("inf")):
+                        dist[(rr, cc)] = nd
+                        heapq.heappush(heap, (nd, (rr, cc)))
+    # from the source/target points to their sub-cell centres
+    return dist[t] + float((src - (torch.tensor(s) + 0.5) / res).norm() + (dst - (torch.tensor(t) + 0.5) / res).norm())
+
+
+def test_between_euclidean_and_a_fine_grid_path(geo):
+    walls = parse_maze(FOUR_ROOMS)
+    g = torch.Generator().manual_seed(1)
+    p, q = sample_free(walls, 6, g), sample_free(walls, 6, g)
+    d = geo(p, q)
+    for k in range(6):
+        assert d[k] >= (p[k] - q[k]).norm() - 1e-5
+        ref = _grid_dijkstra(walls, 4, p[k], q[k])
+        assert d[k] <= ref + 1e-4  # exact geodesic is never longer than a grid path
+        assert d[k] >= 0.9 * ref - 0.5  # and the grid path is only a little longer
+    assert bool(is_free(walls, p).all())

@@ -1,0 +1,69 @@
+import pytest
+import torch
+
+from envs.grid_maze import FOUR_ROOMS, free_cells, is_free, move, parse_maze, sample_free
+
+
+def test_parse_four_rooms_and_resize():
+    w = parse_maze(FOUR_ROOMS)
+    assert w.shape == (11, 11)
+    assert int((~w).sum()) == 104  # SoRB's FourRooms has 104 free cells
+    w5 = parse_maze(FOUR_ROOMS, 5)
+    assert w5.shape == (55, 55)
+    assert int((~w5).sum()) == 104 * 25
+    assert bool(w5[25:30, 0:5].all()) and not bool(w5[25:30, 5:10].any())  # cell (5,0) wall, (5,1) free
+
+
+@pytest.mark.parametrize("rows, msg", [([], "empty"), (["00", "0"], "equally long"), (["0x"], "characters"),
+                                       (["11"], "no free cell")])
+def test_parse_errors(rows, msg):
+    with pytest.raises(ValueError, match=msg):
+        parse_maze(rows)
+
+
+def test_resize_factor_must_be_positive():
+    with pytest.raises(ValueError, match="resize_factor must be >= 1"):
+        parse_maze(FOUR_ROOMS, 0)
+
+
+@pytest.mark.parametrize("resize", [1, 5])
+def test_walls_cannot_be_crossed(resize):
+    """Random actions (also huge ones, clamped by the env): every substep stays in free space and
+    moves along one axis into the same or an edge-adjacent free cell."""
+    walls = parse_maze(FOUR_ROOMS, resize)
+    g = torch.Generator().manual_seed(0)
+    pos = sample_free(walls, 256, g)
+    for _ in range(60):
+        delta = (torch.rand(256, 2, generator=g) * 2 - 1) * (1 + 2 * torch.rand(256, 1, generator=g))
+        delta = delta.clamp(-1, 1)
+        new, trace = move(walls, pos, delta, 10, trace=True)
+        pts = torch.cat([pos.unsqueeze(0), trace])
+        assert bool(is_free(walls, pts).all())
+        step = pts[1:] - pts[:-1]
+        assert bool(((step != 0).sum(-1) <= 1).all()), "a substep moved both axes at once"
+        cells = torch.floor(pts).long()
+        assert bool(((cells[1:] - cells[:-1]).abs().sum(-1) <= 1).all()), "a substep skipped a cell"
+        assert torch.equal(new, trace[-1])
+        pos = new
+
+
+def test_sliding_along_a_wall():
+    walls = parse_maze(FOUR_ROOMS)
+    pos = torch.tensor([[0.5, 4.5]])  # room 1, next to wall column 5 (rows 0, 1)
+    new = move(walls, pos, torch.tensor([[0.3, 1.0]]), 10)
+    assert new[0, 1] < 5.0 and new[0, 1] > 4.9  # blocked along columns, stops at the wall
+    assert torch.isclose(new[0, 0], torch.tensor(0.8))  # moved freely along rows
+
+
+def test_sample_free_is_uniform_over_free_cells_and_seeded():
+    walls = parse_maze(FOUR_ROOMS)
+    a = sample_free(walls, 20000, torch.Generator().manual_seed(3))
+    b = sample_free(walls, 20000, torch.Generator().manual_seed(3))
+    assert torch.equal(a, b)
+    assert bool(is_free(walls, a).all())
+    cells = torch.floor(a).long()
+    counts = torch.zeros_like(walls, dtype=torch.long)
+    counts.index_put_((cells[:, 0], cells[:, 1]), torch.ones(len(a), dtype=torch.long), accumulate=True)
+    free = free_cells(walls)
+    per_cell = counts[free[:, 0], free[:, 1]].float()
+    assert per_cell.min() > 0.6 * per_cell.mean() and per_cell.max() < 1.4 * per_cell.mean()
