@@ -1,10 +1,10 @@
 # python train.py [env=four_rooms] [layers=3] [seed=0] [train.total_steps=...]
 defaults:
+  - _self_
   - env: four_rooms
   - agent: hac
   - logger: mlflow
-  - optional debug: null
-  - _self_
+  - optional debug: null   # debug=ci: tiny budgets (overrides the values below)
 
 layers: 3            # k, the number of HAC layers (>= 1)
 seed: 0

@@ -74,6 +74,10 @@ class PointMazeSpaces:
         """``(..., dim V) -> (..., dim S)``"""
         return v
 
+    def subgoal_reach(self, steps: int) -> torch.Tensor:
+        """``(dim V,)``: how far, per subgoal dimension, ``steps`` primitive actions can move the state."""
+        return self.action.high * steps
+
     def to(self, device) -> PointMazeSpaces:
         return PointMazeSpaces(
             self.state.to(device), self.goal.to(device), self.subgoal.to(device), self.action.to(device),

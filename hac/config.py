@@ -53,6 +53,8 @@ def validate(cfg: DictConfig) -> None:
         v = a[name]
         _require(_is_int(v) and v >= 1, f"agent.{name} must be an integer >= 1, got {v!r}")
     _require(a.lr_actor > 0 and a.lr_critic > 0, "agent.lr_actor and agent.lr_critic must be > 0")
+    _require(a.actor_objective in ("q", "logit"), f"agent.actor_objective must be q or logit, got {a.actor_objective!r}")
+    _require(isinstance(a.relative_subgoals, bool), f"agent.relative_subgoals must be true or false, got {a.relative_subgoals!r}")
     _require(a.actor_reg >= 0, f"agent.actor_reg must be >= 0, got {a.actor_reg!r}")
     x = a.exploration
     for name in ("random_prob", "lambda_test"):

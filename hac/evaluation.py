@@ -17,7 +17,7 @@ class EvalResult(NamedTuple):
     steps: torch.Tensor  # (N,) steps taken (the limit where the goal was missed)
 
 
-def test_pairs(sample_free, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def make_test_pairs(sample_free, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``n`` seeded (start, goal) pairs drawn uniformly over free space: ``(n, 2), (n, 2)``."""
     g = torch.Generator().manual_seed(seed)
     return sample_free(n, g), sample_free(n, g)

@@ -11,9 +11,8 @@ from omegaconf import DictConfig, OmegaConf
 from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
 from hac.checkpoint import load_checkpoint
 from hac.config import validate
-from hac.evaluation import test_pairs
-from hac.factory import (episode_limit, make_agent, make_env, make_hindsight_goals, make_policy,
-                         with_policy_state)
+from hac.evaluation import make_test_pairs
+from hac.factory import episode_limit, make_agent, make_env, make_hindsight_goals, make_policy, with_policy_state
 from hac.training import Trainer, TrainResult
 
 
@@ -37,7 +36,7 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
     eval_env_base = make_env(cfg, t.eval_episodes, cfg.seed + 7)
     agent = make_agent(cfg, env.spaces, cfg.seed)
     policy = make_policy(cfg, agent, cfg.seed)
-    starts, goals = test_pairs(eval_env_base.sample_free, t.eval_episodes, t.eval_seed)
+    starts, goals = make_test_pairs(eval_env_base.sample_free, t.eval_episodes, t.eval_seed)
 
     resume_state, resume_path = None, None
     if t.resume is not None:

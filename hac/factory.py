@@ -28,7 +28,7 @@ def make_env(cfg: DictConfig, num_envs: int, seed: int):
 
 def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
     a, k = cfg.agent, int(cfg.layers)
-    loss = LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg)
+    loss = LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg, actor_objective=a.actor_objective)
     layers = []
     for i in range(k):
         layers.append(HACLayer(
@@ -37,6 +37,8 @@ def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
             hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic, target_tau=a.target_tau,
             policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size, device=cfg.device,
             generator=torch.Generator(device=cfg.device).manual_seed(seed + 100 + i),
+            reach=spaces.subgoal_reach(a.H**i) if (i > 0 and a.relative_subgoals) else None,
+            f_state_to_action=spaces.f_state_to_subgoal,
         ))
     return HACAgent(layers, spaces, a.H)
 

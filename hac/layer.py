@@ -18,6 +18,7 @@ class HACLayer(nn.Module):
     """Layer ``i``: ``pi_i(s, g) -> a`` and ``Q_i(s, g, a)`` in [-H, 0], trained off-policy.
 
     ``goal_box`` is G for the top layer and V below; ``action_box`` is A for layer 0 and V above.
+    ``reach`` (with ``f_state_to_action``) makes subgoals relative to the state: see ``Actor``.
     ``target_tau`` None means no target networks (as in the original HAC); a value in (0, 1]
     keeps Polyak-averaged copies (TD3 uses 0.005). ``policy_delay`` updates the actor every that
     many critic updates (TD3: 2).
@@ -42,11 +43,13 @@ class HACLayer(nn.Module):
         batch_size: int = 1024,
         device: str | torch.device = "cpu",
         generator: torch.Generator | None = None,
+        reach: torch.Tensor | None = None,
+        f_state_to_action=None,
     ):
         super().__init__()
         self.index, self.H, self.loss_cfg = index, H, loss
         self.goal_box, self.action_box = goal_box, action_box
-        self.actor = Actor(state_box, goal_box, action_box, hidden, depth)
+        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action)
         self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth)
         self.target_tau = target_tau
         if target_tau is not None:

@@ -18,6 +18,10 @@ class LossConfig(NamedTuple):
     target_noise: float = 0.2  # TD3: std of target-policy noise, as a fraction of the action half-range
     target_noise_clip: float = 0.5
     actor_reg: float = 0.0  # weight of the squared pre-tanh activation (keeps the actor off its bounds)
+    # "q": maximise Q (the original). "logit": minimise the critic's pre-sigmoid logit z (Q = -H sigmoid(z)),
+    # which has the same maximiser but keeps a gradient where Q saturates at -H; there the plain objective
+    # is flat, and a top-layer actor stuck at a corner of the subgoal bounds never leaves it.
+    actor_objective: str = "logit"
 
 
 def bellman_target(reward: torch.Tensor, done: torch.Tensor, next_q: torch.Tensor, gamma: float, H: int) -> torch.Tensor:
@@ -44,11 +48,12 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
 
 
 def actor_loss(actor, critic, batch, cfg: LossConfig):
-    """``-mean Q(s, g, pi(s, g))`` (mean over the ensemble) plus the optional pre-tanh penalty."""
+    """``-mean Q(s, g, pi(s, g))`` or ``mean z(s, g, pi(s, g))`` (see ``actor_objective``; mean over
+    the ensemble), plus the optional pre-tanh penalty."""
     s, g = batch[keys.T_STATE], batch[keys.T_GOAL]
     pre = actor.pre_tanh(s, g)
-    a = actor.a_c + actor.a_h * torch.tanh(pre)
-    loss = -critic(s, g, a).mean()
+    a = actor.squash(s, pre)
+    loss = critic.logits(s, g, a).mean() if cfg.actor_objective == "logit" else -critic(s, g, a).mean()
     if cfg.actor_reg > 0:
         loss = loss + cfg.actor_reg * (pre**2).mean()
     return loss

@@ -45,12 +45,19 @@ class EnsembleMLP(nn.Module):
 
 
 class Actor(nn.Module):
-    """``pi(s, g)``: tanh output scaled to the action box (primitive actions or subgoals)."""
+    """``pi(s, g)``: tanh output scaled to the action box (primitive actions or subgoals).
 
-    def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3):
+    With ``reach`` (a subgoal layer), the subgoal is ``f_{S->V}(s) + reach * tanh(.)`` clipped to
+    the box: the layer only proposes subgoals the layer below can physically get to.
+    """
+
+    def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3,
+                 reach: torch.Tensor | None = None, f_state_to_action=None):
         super().__init__()
         self.state_box, self.goal_box, self.action_box = state, goal, action
         self.net = EnsembleMLP(1, state.dim + goal.dim, action.dim, hidden, depth)
+        self.f_state_to_action = f_state_to_action
+        self.register_buffer("reach", None if reach is None else reach.clone().float())
         for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
@@ -59,8 +66,15 @@ class Actor(nn.Module):
         x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h], -1)
         return self.net(x)[0]
 
+    def squash(self, s: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
+        """Pre-tanh activation -> action in the box."""
+        if self.reach is None:
+            return self.a_c + self.a_h * torch.tanh(pre)
+        v = self.f_state_to_action(s) + self.reach * torch.tanh(pre)
+        return torch.maximum(torch.minimum(v, self.a_c + self.a_h), self.a_c - self.a_h)
+
     def forward(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        return self.a_c + self.a_h * torch.tanh(self.pre_tanh(s, g))
+        return self.squash(s, self.pre_tanh(s, g))
 
 
 class BoundedCritic(nn.Module):
@@ -79,6 +93,10 @@ class BoundedCritic(nn.Module):
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
 
-    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    def logits(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """``z`` with ``Q = -H * sigmoid(z)``: Q falls as z rises, and z's gradient never vanishes."""
         x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h, (a - self.a_c) / self.a_h], -1)
-        return -self.H * torch.sigmoid(self.net(x)[..., 0] + self.q_offset)
+        return self.net(x)[..., 0] + self.q_offset
+
+    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return -self.H * torch.sigmoid(self.logits(s, g, a))

@@ -11,7 +11,9 @@ target_tau: null     # null: no target networks (original HAC); e.g. 0.005
 policy_delay: 1
 batch_size: 256
 buffer_size: 1_000_000
-actor_reg: 0.0       # squared pre-tanh penalty on the actor
+actor_reg: 0.05      # squared pre-tanh penalty on the actor (keeps it off tanh saturation)
+relative_subgoals: true  # layer i proposes f_{S->V}(s) +- what H^i primitive steps can reach
+actor_objective: logit   # q: maximise Q (original); logit: minimise the critic's pre-sigmoid logit (no flat gradient at Q=-H)
 exploration:
   random_prob: 0.2   # uniform random action
   noise: 0.1         # Gaussian noise, fraction of each dimension's half-range

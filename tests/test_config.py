@@ -1,0 +1,57 @@
+import pytest
+from hydra import compose, initialize_config_dir
+
+from hac.config import ConfigError, validate
+from hac.factory import episode_limit, make_agent, make_env
+
+
+def _compose(conf_dir, overrides):
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        return compose("train", overrides=overrides)
+
+
+@pytest.mark.parametrize("env", ["four_rooms", "four_rooms_55"])
+@pytest.mark.parametrize("layers", [1, 2, 3])
+def test_every_env_and_layer_count_composes_and_builds(conf_dir, env, layers):
+    cfg = _compose(conf_dir, [f"env={env}", f"layers={layers}"])
+    validate(cfg)
+    assert episode_limit(cfg) == cfg.agent.H**layers
+    e = make_env(cfg, 2, 0)
+    agent = make_agent(cfg, e.spaces, 0)
+    assert agent.k == layers
+    assert agent.layers[0].action_box.dim == 2
+
+
+def test_td3_agent_composes(conf_dir):
+    cfg = _compose(conf_dir, ["agent=td3"])
+    validate(cfg)
+    assert cfg.agent.algo == "td3" and cfg.agent.n_critics == 2 and cfg.agent.H == 5
+
+
+def test_debug_config_shrinks_the_run(conf_dir):
+    cfg = _compose(conf_dir, ["debug=ci"])
+    assert cfg.train.total_steps <= 10_000 and cfg.logger.backend == "none"
+
+
+@pytest.mark.parametrize("override, msg", [
+    ("layers=0", "layers must be an integer >= 1, got 0"),
+    ("agent.H=-2", "agent.H must be an integer >= 1, got -2"),
+    ("env.name=nope", "unknown env 'nope'"),
+    ("env.goal_threshold=0", "env.goal_threshold must be > 0"),
+    ("agent.algo=ppo", "agent.algo must be one of"),
+    ("agent.exploration.lambda_test=1.5", "lambda_test is a probability"),
+    ("agent.hindsight_goals.strategy=random", "strategy must be one of"),
+    ("train.num_envs=0", "train.num_envs must be an integer >= 1"),
+    ("agent.gamma=0", "agent.gamma must be in (0, 1]"),
+    ("device=tpu", "device must be cpu or cuda"),
+])
+def test_bad_values_fail_with_a_clear_message(conf_dir, override, msg):
+    cfg = _compose(conf_dir, [override])
+    with pytest.raises(ConfigError) as e:
+        validate(cfg)
+    assert msg in str(e.value)
+
+
+def test_td3_needs_two_critics(conf_dir):
+    with pytest.raises(ConfigError, match="n_critics >= 2"):
+        validate(_compose(conf_dir, ["agent=td3", "agent.n_critics=1"]))

@@ -1,0 +1,42 @@
+"""Learning really happens: short runs in CI, the full targets under ``-m slow``."""
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from hac.evaluation import make_test_pairs, run_test_episodes
+from hac.experiment import train_from_config
+from hac.factory import make_agent, make_env, make_policy, with_policy_state
+
+
+def _cfg(conf_dir, overrides):
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        return compose("train", overrides=["logger=none", "train.progress=false", *overrides])
+
+
+def _untrained_success(cfg):
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg, cfg.train.eval_episodes, cfg.seed + 7)
+    agent = make_agent(cfg, env.spaces, cfg.seed)
+    policy = make_policy(cfg, agent, cfg.seed)
+    starts, goals = make_test_pairs(env.sample_free, cfg.train.eval_episodes, cfg.train.eval_seed)
+    limit = cfg.agent.H ** cfg.layers
+    return run_test_episodes(policy, with_policy_state(env, policy), starts, goals, limit).success_rate
+
+
+def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path):
+    cfg = _cfg(conf_dir, ["env=two_rooms", "layers=2", "agent.H=4", "seed=0", "train.total_steps=8000",
+                          "train.num_envs=8", "train.learning_starts=1000", "train.updates_per_batch=60",
+                          "train.eval_every=2000", "agent.batch_size=128"])
+    before = _untrained_success(cfg)
+    res = train_from_config(cfg, tmp_path)
+    assert res.best_success >= before + 0.3, (before, res.curve)
+    assert res.best_success >= 0.6, res.curve
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_four_rooms_three_layers_learns(conf_dir, tmp_path, seed):
+    cfg = _cfg(conf_dir, [f"seed={seed}", "train.total_steps=100000", "train.stop_success=0.9"])
+    res = train_from_config(cfg, tmp_path)
+    assert res.best_success >= 0.8, res.curve

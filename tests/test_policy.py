@@ -1,0 +1,69 @@
+"""The flattened hierarchy's bookkeeping, with scripted actors (no learning involved)."""
+
+import torch
+
+from envs.four_rooms import PointMazeEnv
+from hac import keys
+from hac.factory import with_policy_state
+from hac.policy import Exploration, HierarchicalPolicy
+from hac.transitions import HindsightGoals, layer_actions, layer_transitions
+from tests.helpers import StepToward, make_agent
+
+
+def scripted(H=3, explore=False, lam=0.0):
+    env = PointMazeEnv(num_envs=1, max_steps=H**2, seed=0)
+    agent = make_agent(k=2, H=H, env=env)
+    agent.layers[0].actor = StepToward(0.8, offset=False)  # moves straight at its subgoal, 0.8 per step
+    agent.layers[1].actor = StepToward(1.5, offset=True)  # subgoals 1.5 ahead
+    policy = HierarchicalPolicy(agent, Exploration(0.0, 0.0, lam), explore=explore,
+                                generator=torch.Generator().manual_seed(0))
+    tenv = with_policy_state(env, policy)
+    env.queue_reset(torch.tensor([[2.5, 0.5]]), torch.tensor([[2.5, 6.5]]))  # along the open row 2
+    return tenv, policy, agent
+
+
+def test_windows_end_on_reaching_subgoals_and_after_H_attempts():
+    tenv, policy, _ = scripted(H=3)
+    ro = tenv.rollout(20, policy, break_when_any_done=True)[0]
+    # layer 0 needs two steps per subgoal (0.8 then 0.7), so its windows end early, at the subgoal
+    assert ro[keys.layer_key("attempt", 0)][:8].tolist() == [0, 1, 0, 1, 0, 1, 0, 1]
+    assert ro[keys.layer_key("new", 1)][:8].tolist() == [True, False, True, False, True, False, True, False]
+    # the top layer takes H = 3 actions, then starts a new window toward the same goal
+    assert ro[keys.layer_key("attempt", 1)][:8].tolist() == [0, 0, 1, 1, 2, 2, 0, 0]
+    cols = ro[keys.NEXT, keys.OBS][:, 1]
+    assert torch.allclose(cols, torch.tensor([1.3, 2.0, 2.8, 3.5, 4.3, 5.0, 5.8, 6.5]), atol=1e-5)
+    assert ro.shape[-1] == 8 and bool(ro[keys.NEXT, keys.TERMINATED][-1])
+    # subgoals handed down: layer 0's goal is layer 1's current action
+    assert torch.equal(ro[keys.layer_key("goal", 0)], ro[keys.layer_key("act", 1)])
+
+
+def test_transitions_from_a_real_rollout():
+    tenv, policy, agent = scripted(H=3)
+    ro = tenv.rollout(20, policy, break_when_any_done=True)  # (1 env, T)
+    a1 = layer_actions(ro, 1)
+    assert a1.attempt.tolist() == [0, 1, 2, 0] and a1.window.tolist() == [0, 0, 0, 1]
+    tr = layer_transitions(ro, 1, agent, HindsightGoals("final", 1))
+    # only the final top action reaches the env goal
+    assert tr[keys.T_REWARD][:4].tolist() == [-1.0, -1.0, -1.0, 0.0]
+
+
+def test_subgoal_testing_makes_lower_layers_greedy_and_is_inherited():
+    tenv, policy, _ = scripted(H=3, explore=True, lam=1.0)
+    policy.exploration = Exploration(random_prob=1.0, noise=0.0, lambda_test=1.0)  # untested actions are random
+    ro = tenv.rollout(20, policy)[0]
+    assert bool(ro[keys.layer_key("test", 1)].all())
+    # the top layer's own subgoals are random, but layer 0 acts greedily under a tested subgoal
+    greedy = (ro[keys.layer_key("goal", 0)] - ro[keys.OBS]).clamp(-0.8, 0.8)
+    assert torch.allclose(ro[keys.ACTION], greedy)
+    assert not torch.allclose(ro[keys.layer_key("act", 1)][0], torch.tensor([2.5, 2.0]))
+
+
+def test_exploration_changes_actions_and_keeps_bounds():
+    tenv, policy, agent = scripted(H=3, explore=True, lam=0.0)
+    policy.exploration = Exploration(random_prob=0.5, noise=0.3, lambda_test=0.0)
+    ro = tenv.rollout(9, policy)[0]
+    a1 = ro[keys.layer_key("act", 1)]
+    box = agent.layers[1].action_box
+    assert bool(((a1 >= box.low) & (a1 <= box.high)).all())
+    a0 = ro[keys.ACTION]
+    assert bool((a0.abs() <= 1).all()) and not bool(ro[keys.layer_key("test", 1)].any())
