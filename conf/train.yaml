@@ -16,11 +16,12 @@ train:
   num_envs: 16               # parallel envs in the batched env
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
-  updates_per_batch: 100     # gradient steps per layer after each batch
+  updates_per_batch: 300     # gradient steps per layer after each batch
   eval_every: 4_000          # env steps between test runs
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
   eval_seed: 12345
   stop_success: null         # stop once test success reaches this (e.g. 0.9); null: run to total_steps
+  max_wall_time: null        # seconds; stop (with a checkpoint) once training has run this long
   checkpoint_every: 20_000   # env steps; last.pt always at the end, best.pt on a new best
   save_buffers: false        # also store replay buffers in checkpoints (large)
   resume: null               # a checkpoint path or an MLflow run id

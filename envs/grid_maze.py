@@ -75,16 +75,32 @@ def move(
     axes move separately, the point never cuts a wall corner. With ``trace`` also returns every
     intermediate position, ``(2 * n_substeps, B, 2)``.
     """
-    step = delta / n_substeps
+    n_rows, n_cols = walls.shape
+    # walls with a one-cell border, flattened: one gather per check, no bounds tests
+    blocked = torch.nn.functional.pad(walls, (1, 1, 1, 1), value=True).reshape(-1)
+    stride = n_cols + 2
+    row, col = pos[:, 0].clone(), pos[:, 1].clone()
+    step_r, step_c = delta[:, 0] / n_substeps, delta[:, 1] / n_substeps
+    r_cell = (torch.floor(row).clamp(-1, n_rows) + 1).long()
+    c_cell = (torch.floor(col).clamp(-1, n_cols) + 1).long()
     points = []
     for _ in range(n_substeps):
-        for axis in (0, 1):
-            cand = pos.clone()
-            cand[:, axis] += step[:, axis]
-            pos = torch.where(is_free(walls, cand).unsqueeze(-1), cand, pos)
-            if trace:
-                points.append(pos)
-    return (pos, torch.stack(points)) if trace else pos
+        cand = row + step_r
+        cand_cell = (torch.floor(cand).clamp(-1, n_rows) + 1).long()
+        ok = ~blocked[cand_cell * stride + c_cell]
+        row = torch.where(ok, cand, row)
+        r_cell = torch.where(ok, cand_cell, r_cell)
+        if trace:
+            points.append(torch.stack([row, col], -1))
+        cand = col + step_c
+        cand_cell = (torch.floor(cand).clamp(-1, n_cols) + 1).long()
+        ok = ~blocked[r_cell * stride + cand_cell]
+        col = torch.where(ok, cand, col)
+        c_cell = torch.where(ok, cand_cell, c_cell)
+        if trace:
+            points.append(torch.stack([row, col], -1))
+    new = torch.stack([row, col], -1)
+    return (new, torch.stack(points)) if trace else new
 
 
 def free_cells(walls: torch.Tensor) -> torch.Tensor:

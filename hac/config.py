@@ -55,6 +55,9 @@ def validate(cfg: DictConfig) -> None:
     _require(a.lr_actor > 0 and a.lr_critic > 0, "agent.lr_actor and agent.lr_critic must be > 0")
     _require(a.actor_objective in ("q", "logit"), f"agent.actor_objective must be q or logit, got {a.actor_objective!r}")
     _require(isinstance(a.relative_subgoals, bool), f"agent.relative_subgoals must be true or false, got {a.relative_subgoals!r}")
+    freqs = list(a.fourier_freqs)
+    _require(all(isinstance(f, (int, float)) and f > 0 for f in freqs),
+             f"agent.fourier_freqs must be a list of positive numbers (or []), got {freqs!r}")
     _require(a.actor_reg >= 0, f"agent.actor_reg must be >= 0, got {a.actor_reg!r}")
     x = a.exploration
     for name in ("random_prob", "lambda_test"):
@@ -72,4 +75,5 @@ def validate(cfg: DictConfig) -> None:
     _require(t.steps_per_batch is None or (_is_int(t.steps_per_batch) and t.steps_per_batch >= 1),
              f"train.steps_per_batch must be null or an integer >= 1, got {t.steps_per_batch!r}")
     _require(t.stop_success is None or 0 < t.stop_success <= 1, f"train.stop_success must be null or in (0, 1], got {t.stop_success!r}")
+    _require(t.max_wall_time is None or t.max_wall_time > 0, f"train.max_wall_time must be null or > 0 seconds, got {t.max_wall_time!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")

@@ -63,7 +63,8 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
         her=make_hindsight_goals(cfg), total_steps=t.total_steps, steps_per_batch=t.steps_per_batch or limit,
         learning_starts=t.learning_starts, updates_per_batch=t.updates_per_batch, eval_every=t.eval_every,
         checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
-        generators=generators, config=resolved, stop_success=t.stop_success, save_buffers=t.save_buffers,
+        generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
+        save_buffers=t.save_buffers,
         progress=t.progress,
     )
     if resume_state is not None:

@@ -38,7 +38,7 @@ def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
             policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size, device=cfg.device,
             generator=torch.Generator(device=cfg.device).manual_seed(seed + 100 + i),
             reach=spaces.subgoal_reach(a.H**i) if (i > 0 and a.relative_subgoals) else None,
-            f_state_to_action=spaces.f_state_to_subgoal,
+            f_state_to_action=spaces.f_state_to_subgoal, fourier_freqs=tuple(a.fourier_freqs),
         ))
     return HACAgent(layers, spaces, a.H)
 

@@ -45,20 +45,24 @@ class HACLayer(nn.Module):
         generator: torch.Generator | None = None,
         reach: torch.Tensor | None = None,
         f_state_to_action=None,
+        fourier_freqs: tuple[float, ...] = (),
     ):
         super().__init__()
         self.index, self.H, self.loss_cfg = index, H, loss
         self.goal_box, self.action_box = goal_box, action_box
-        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action)
-        self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth)
+        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action, fourier_freqs)
+        self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth, fourier_freqs)
         self.target_tau = target_tau
         if target_tau is not None:
             self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.to(device)
-        fused = torch.device(device).type in ("cpu", "cuda")  # one kernel per step: ~20% faster updates
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=lr_actor, fused=fused)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=lr_critic, fused=fused)
+        # one optimiser, one step for both networks (fused: one kernel for all parameters)
+        fused = torch.device(device).type in ("cpu", "cuda")
+        self.optimizer = torch.optim.Adam(
+            [{"params": self.actor.parameters(), "lr": lr_actor}, {"params": self.critic.parameters(), "lr": lr_critic}],
+            fused=fused,
+        )
         self.policy_delay = policy_delay
         self.generator = generator
         self.buffer = TensorDictReplayBuffer(
@@ -77,32 +81,37 @@ class HACLayer(nn.Module):
             return q
         return q.min(0).values if reduce == "min" else q.mean(0)
 
-    def update(self) -> dict[str, float]:
-        """One gradient step on a sampled batch; returns tensors of the step's statistics."""
+    def update(self) -> dict[str, torch.Tensor]:
+        """One gradient step of critic and (every ``policy_delay`` steps) actor on a sampled batch.
+
+        Both losses are summed and trained by one backward pass: the actor's loss sees the critic's
+        weights as constants, and the critic's target is computed without gradients, so each network
+        gets exactly its own gradient. The actor is improved against the critic from before this step.
+        Returns tensors of the step's statistics.
+        """
         batch = self.buffer.sample()
         t_actor = self.target_actor if self.target_tau is not None else self.actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
         c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, self.generator)
-        self.critic_opt.zero_grad(set_to_none=True)
-        c_loss.backward()
-        self.critic_opt.step()
         self.n_updates += 1
         stats = {"critic_loss": c_loss.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
-        if self.n_updates % self.policy_delay == 0:
+        loss = c_loss
+        actor_step = self.n_updates % self.policy_delay == 0
+        if actor_step:
             a_loss = actor_loss(self.actor, self.critic, batch, self.loss_cfg)
-            self.actor_opt.zero_grad(set_to_none=True)
-            a_loss.backward()
-            self.actor_opt.step()
             stats["actor_loss"] = a_loss.detach()
-            if self.target_tau is not None:
-                self._polyak()
+            loss = loss + a_loss
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        if actor_step and self.target_tau is not None:
+            self._polyak()
         return stats
 
     @torch.no_grad()
     def _polyak(self) -> None:
         for net, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
-            for p, tp in zip(net.parameters(), target.parameters()):
-                tp.lerp_(p, self.target_tau)
+            torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), self.target_tau)
 
     def add(self, transitions: TensorDict) -> None:
         if transitions.numel() > 0:

@@ -49,11 +49,15 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
 
 def actor_loss(actor, critic, batch, cfg: LossConfig):
     """``-mean Q(s, g, pi(s, g))`` or ``mean z(s, g, pi(s, g))`` (see ``actor_objective``; mean over
-    the ensemble), plus the optional pre-tanh penalty."""
+    the ensemble), plus the optional pre-tanh penalty. The critic's weights are constants here, so
+    this loss can be summed with the critic's and both trained by one backward pass."""
     s, g = batch[keys.T_STATE], batch[keys.T_GOAL]
     pre = actor.pre_tanh(s, g)
     a = actor.squash(s, pre)
-    loss = critic.logits(s, g, a).mean() if cfg.actor_objective == "logit" else -critic(s, g, a).mean()
+    if cfg.actor_objective == "logit":
+        loss = critic.logits(s, g, a, detach=True).mean()
+    else:
+        loss = -critic(s, g, a, detach=True).mean()
     if cfg.actor_reg > 0:
         loss = loss + cfg.actor_reg * (pre**2).mean()
     return loss

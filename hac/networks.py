@@ -19,6 +19,22 @@ def normalize(x: torch.Tensor, box: Box) -> torch.Tensor:
     return (x - box.center) / box.half_range
 
 
+class Features(nn.Module):
+    """Input encoding of normalised inputs: ``x`` itself, plus ``sin/cos(pi * f * x)`` for each
+    frequency ``f`` (Fourier features; they let a small MLP fit the sharp edges walls put in Q)."""
+
+    def __init__(self, in_dim: int, freqs: tuple[float, ...] = ()):
+        super().__init__()
+        self.register_buffer("freqs", torch.tensor(freqs, dtype=torch.float32) * math.pi)
+        self.out_dim = in_dim * (1 + 2 * len(freqs))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.freqs.numel() == 0:
+            return x
+        z = (x.unsqueeze(-1) * self.freqs).flatten(-2)
+        return torch.cat([x, torch.sin(z), torch.cos(z)], -1)
+
+
 class EnsembleMLP(nn.Module):
     """``n`` independent ReLU MLPs evaluated in one batched matmul: ``(..., in) -> (n, ..., out)``."""
 
@@ -33,12 +49,16 @@ class EnsembleMLP(nn.Module):
             self.biases.append(nn.Parameter(torch.empty(n, 1, d_out).uniform_(-bound, bound)))
         self.n = n
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """``detach``: use the weights as constants (gradients flow to ``x`` only)."""
         batch = x.shape[:-1]
-        h = x.reshape(1, -1, x.shape[-1]).expand(self.n, -1, -1)
+        single = self.n == 1  # plain addmm: about half the cost of a batched matmul for one network
+        h = x.reshape(-1, x.shape[-1]) if single else x.reshape(1, -1, x.shape[-1]).expand(self.n, -1, -1)
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = torch.baddbmm(b, h, w)
+            if detach:
+                w, b = w.detach(), b.detach()
+            h = torch.addmm(b[0], h, w[0]) if single else torch.baddbmm(b, h, w)
             if k < last:
                 h = torch.relu(h)
         return h.reshape(self.n, *batch, h.shape[-1])
@@ -52,10 +72,11 @@ class Actor(nn.Module):
     """
 
     def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3,
-                 reach: torch.Tensor | None = None, f_state_to_action=None):
+                 reach: torch.Tensor | None = None, f_state_to_action=None, freqs: tuple[float, ...] = ()):
         super().__init__()
         self.state_box, self.goal_box, self.action_box = state, goal, action
-        self.net = EnsembleMLP(1, state.dim + goal.dim, action.dim, hidden, depth)
+        self.features = Features(state.dim + goal.dim, freqs)
+        self.net = EnsembleMLP(1, self.features.out_dim, action.dim, hidden, depth)
         self.f_state_to_action = f_state_to_action
         self.register_buffer("reach", None if reach is None else reach.clone().float())
         for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
@@ -64,7 +85,7 @@ class Actor(nn.Module):
 
     def pre_tanh(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h], -1)
-        return self.net(x)[0]
+        return self.net(self.features(x))[0]
 
     def squash(self, s: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
         """Pre-tanh activation -> action in the box."""
@@ -84,19 +105,22 @@ class BoundedCritic(nn.Module):
     as in the original HAC code. Returns ``(n, ...)``.
     """
 
-    def __init__(self, state: Box, goal: Box, action: Box, H: int, n: int = 1, hidden: int = 64, depth: int = 3):
+    def __init__(self, state: Box, goal: Box, action: Box, H: int, n: int = 1, hidden: int = 64, depth: int = 3,
+                 freqs: tuple[float, ...] = ()):
         super().__init__()
         self.H = H
         self.q_offset = -math.log(H / 0.067 - 1.0)
-        self.net = EnsembleMLP(n, state.dim + goal.dim + action.dim, 1, hidden, depth)
+        self.features = Features(state.dim + goal.dim + action.dim, freqs)
+        self.net = EnsembleMLP(n, self.features.out_dim, 1, hidden, depth)
         for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
 
-    def logits(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """``z`` with ``Q = -H * sigmoid(z)``: Q falls as z rises, and z's gradient never vanishes."""
+    def logits(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """``z`` with ``Q = -H * sigmoid(z)``: Q falls as z rises, and z's gradient never vanishes.
+        ``detach``: the critic's weights act as constants (for the actor's loss)."""
         x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h, (a - self.a_c) / self.a_h], -1)
-        return self.net(x)[..., 0] + self.q_offset
+        return self.net(self.features(x), detach)[..., 0] + self.q_offset
 
-    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        return -self.H * torch.sigmoid(self.logits(s, g, a))
+    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        return -self.H * torch.sigmoid(self.logits(s, g, a, detach))

@@ -45,7 +45,8 @@ class Trainer:
                  total_steps: int, steps_per_batch: int, learning_starts: int, updates_per_batch: int,
                  eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
-                 stop_success: float | None = None, save_buffers: bool = False, progress: bool = True,
+                 stop_success: float | None = None, max_wall_time: float | None = None,
+                 save_buffers: bool = False, progress: bool = True,
                  on_eval: Callable[[CurvePoint], None] | None = None):
         self.agent, self.policy, self.train_env, self.eval_env = agent, policy, train_env, eval_env
         self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
@@ -54,7 +55,8 @@ class Trainer:
         self.eval_every, self.checkpoint_every, self.episode_limit = eval_every, checkpoint_every, episode_limit
         self.out_dir = Path(out_dir)
         self.tracker, self.generators, self.config = tracker, generators, config or {}
-        self.stop_success, self.save_buffers, self.progress, self.on_eval = stop_success, save_buffers, progress, on_eval
+        self.stop_success, self.max_wall_time = stop_success, max_wall_time
+        self.save_buffers, self.progress, self.on_eval = save_buffers, progress, on_eval
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
         self._next_eval, self._next_ckpt = 0, checkpoint_every
@@ -64,8 +66,7 @@ class Trainer:
         layers = self.agent.layers
         state = {
             "agent": self.agent.state_dict(),
-            "optim": [{"actor": la.actor_opt.state_dict(), "critic": la.critic_opt.state_dict(),
-                       "n_updates": la.n_updates} for la in layers],
+            "optim": [{"optimizer": la.optimizer.state_dict(), "n_updates": la.n_updates} for la in layers],
             "counters": {"env_steps": self.env_steps, "wall_time": self.wall_time, "best_success": self.best_success,
                          "next_eval": self._next_eval, "next_ckpt": self._next_ckpt},
             "curve": [tuple(p) for p in self.curve],
@@ -80,8 +81,7 @@ class Trainer:
     def load_state(self, state: dict[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])
         for la, opt in zip(self.agent.layers, state["optim"]):
-            la.actor_opt.load_state_dict(opt["actor"])
-            la.critic_opt.load_state_dict(opt["critic"])
+            la.optimizer.load_state_dict(opt["optimizer"])
             la.n_updates = opt["n_updates"]
         c = state["counters"]
         self.env_steps, self.wall_time, self.best_success = c["env_steps"], c["wall_time"], c["best_success"]
@@ -164,7 +164,9 @@ class Trainer:
                     self._checkpoint("last")
                     self._next_ckpt = self.env_steps + self.checkpoint_every
                 t_last = time.perf_counter()
-                if self.env_steps >= self.total_steps or (self.stop_success is not None and success >= self.stop_success):
+                if (self.env_steps >= self.total_steps
+                        or (self.stop_success is not None and success >= self.stop_success)
+                        or (self.max_wall_time is not None and self.wall_time >= self.max_wall_time)):
                     break
         except BaseException:
             status = "KILLED"

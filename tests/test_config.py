@@ -22,6 +22,12 @@ def test_every_env_and_layer_count_composes_and_builds(conf_dir, env, layers):
     assert agent.layers[0].action_box.dim == 2
 
 
+def test_original_hac_settings_compose(conf_dir):
+    cfg = _compose(conf_dir, ["agent=hac_original"])
+    validate(cfg)
+    assert cfg.agent.target_tau is None and cfg.agent.actor_objective == "q" and cfg.agent.batch_size == 1024
+
+
 def test_td3_agent_composes(conf_dir):
     cfg = _compose(conf_dir, ["agent=td3"])
     validate(cfg)

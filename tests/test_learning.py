@@ -37,6 +37,7 @@ def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
 def test_four_rooms_three_layers_learns(conf_dir, tmp_path, seed):
-    cfg = _cfg(conf_dir, [f"seed={seed}", "train.total_steps=100000", "train.stop_success=0.9"])
+    """The issue's target: resize-1 FourRooms, 3 layers, >= 90% test success (the bench measures its time)."""
+    cfg = _cfg(conf_dir, [f"seed={seed}", "train.total_steps=150000", "train.stop_success=0.9"])
     res = train_from_config(cfg, tmp_path)
-    assert res.best_success >= 0.8, res.curve
+    assert res.best_success >= 0.9, res.curve

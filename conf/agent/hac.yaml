@@ -1,15 +1,17 @@
-# HAC layers as in Levy et al. (DDPG, bounded critic, no target networks).
+# HAC layers (Levy et al. 2019) with the changes that make FourRooms train reliably on a laptop CPU.
+# agent=hac_original gives the original code's settings.
 H: 5                 # actions per layer window
 algo: ddpg           # ddpg | td3
 n_critics: 1         # critic ensemble size
 hidden: 64
 depth: 3
-lr_actor: 1.0e-3
-lr_critic: 1.0e-3
+fourier_freqs: []    # e.g. [1, 2, 4]: add sin/cos(pi f x) of the normalised inputs (hurt on FourRooms)
+lr_actor: 3.0e-3
+lr_critic: 3.0e-3
 gamma: 0.98
-target_tau: null     # null: no target networks (original HAC); e.g. 0.005
+target_tau: 0.005    # Polyak-averaged target networks; null: none (original HAC)
 policy_delay: 1
-batch_size: 256
+batch_size: 64
 buffer_size: 1_000_000
 actor_reg: 0.05      # squared pre-tanh penalty on the actor (keeps it off tanh saturation)
 relative_subgoals: true  # layer i proposes f_{S->V}(s) +- what H^i primitive steps can reach
