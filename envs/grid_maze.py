@@ -109,11 +109,15 @@ def free_cells(walls: torch.Tensor) -> torch.Tensor:
 
 
 def sample_free(walls: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-    """``n`` positions drawn uniformly over free space, ``(n, 2)`` float."""
-    cells = free_cells(walls)
-    idx = torch.randint(len(cells), (n,), generator=generator)
-    offset = torch.rand((n, 2), generator=generator)
-    return cells[idx].float() + offset
+    """``n`` positions drawn uniformly over free space, ``(n, 2)`` float on the walls' device.
+
+    Drawn on the generator's device (CPU or CUDA), so a seed gives the same points either way.
+    """
+    dev = generator.device if generator is not None else walls.device
+    cells = free_cells(walls).to(dev)
+    idx = torch.randint(len(cells), (n,), generator=generator, device=dev)
+    offset = torch.rand((n, 2), generator=generator, device=dev)
+    return (cells[idx].float() + offset).to(walls.device)
 
 
 def wall_rectangles(walls: torch.Tensor) -> torch.Tensor:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig
 
 from envs.registry import ENVS
 from hac.transitions import STRATEGIES
@@ -70,8 +70,13 @@ def validate(cfg: DictConfig) -> None:
     t = cfg.train
     for name in ("total_steps", "num_envs", "eval_every", "eval_episodes", "checkpoint_every"):
         _require(_is_int(t[name]) and t[name] >= 1, f"train.{name} must be an integer >= 1, got {t[name]!r}")
-    for name in ("learning_starts", "updates_per_batch"):
-        _require(_is_int(t[name]) and t[name] >= 0, f"train.{name} must be an integer >= 0, got {t[name]!r}")
+    _require(_is_int(t.learning_starts) and t.learning_starts >= 0,
+             f"train.learning_starts must be an integer >= 0, got {t.learning_starts!r}")
+    u = t.updates_per_batch
+    per_layer = [u] if _is_int(u) else list(u) if isinstance(u, ListConfig) else None
+    _require(per_layer is not None and all(_is_int(x) and x >= 0 for x in per_layer)
+             and (_is_int(u) or len(per_layer) == cfg.layers),
+             f"train.updates_per_batch must be an integer >= 0 or a list of {cfg.layers} of them (one per layer), got {u!r}")
     _require(t.steps_per_batch is None or (_is_int(t.steps_per_batch) and t.steps_per_batch >= 1),
              f"train.steps_per_batch must be null or an integer >= 1, got {t.steps_per_batch!r}")
     _require(t.stop_success is None or 0 < t.stop_success <= 1, f"train.stop_success must be null or in (0, 1], got {t.stop_success!r}")

@@ -12,7 +12,7 @@ from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoin
 from hac.checkpoint import load_checkpoint
 from hac.config import validate
 from hac.evaluation import make_test_pairs
-from hac.factory import episode_limit, make_agent, make_env, make_hindsight_goals, make_policy, with_policy_state
+from hac.factory import episode_limit, make_agent, make_env, make_hindsight_goals, make_policy, updates_per_layer, with_policy_state
 from hac.training import Trainer, TrainResult
 
 
@@ -55,18 +55,22 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
         tracker.log_artifact(out_dir / "config.yaml")
     else:
         tracker = NullTracker()
-    generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
-    generators.update({f"buffer{la.index}": la.generator for la in agent.layers})
-    trainer = Trainer(
-        agent=agent, policy=policy, train_env=with_policy_state(env, policy),
-        eval_env=with_policy_state(eval_env_base, policy), test_starts=starts, test_goals=goals,
-        her=make_hindsight_goals(cfg), total_steps=t.total_steps, steps_per_batch=t.steps_per_batch or limit,
-        learning_starts=t.learning_starts, updates_per_batch=t.updates_per_batch, eval_every=t.eval_every,
-        checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
-        generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
-        save_buffers=t.save_buffers,
-        progress=t.progress,
-    )
-    if resume_state is not None:
-        trainer.load_state(resume_state)
+    try:  # a failure before training starts must not leave the run RUNNING
+        generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
+        generators.update({f"buffer{la.index}": la.generator for la in agent.layers})
+        trainer = Trainer(
+            agent=agent, policy=policy, train_env=with_policy_state(env, policy),
+            eval_env=with_policy_state(eval_env_base, policy), test_starts=starts, test_goals=goals,
+            her=make_hindsight_goals(cfg), total_steps=t.total_steps, steps_per_batch=t.steps_per_batch or limit,
+            learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg), eval_every=t.eval_every,
+            checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
+            generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
+            save_buffers=t.save_buffers,
+            progress=t.progress,
+        )
+        if resume_state is not None:
+            trainer.load_state(resume_state)
+    except BaseException:
+        tracker.close("FAILED")
+        raise
     return trainer.run()

@@ -19,6 +19,12 @@ def episode_limit(cfg: DictConfig) -> int:
     return int(cfg.env.max_steps) if cfg.env.max_steps is not None else int(cfg.agent.H) ** int(cfg.layers)
 
 
+def updates_per_layer(cfg: DictConfig) -> list[int]:
+    """``train.updates_per_batch`` as one count per layer (an int applies to every layer)."""
+    u = cfg.train.updates_per_batch
+    return [int(u)] * int(cfg.layers) if isinstance(u, int) else [int(x) for x in u]
+
+
 def make_env(cfg: DictConfig, num_envs: int, seed: int):
     e = cfg.env
     return ENVS[e.name](map=e.map, resize_factor=e.resize_factor, num_envs=num_envs, max_steps=episode_limit(cfg),
@@ -36,7 +42,7 @@ def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
             action_box=spaces.action if i == 0 else spaces.subgoal, H=a.H, loss=loss, n_critics=a.n_critics,
             hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic, target_tau=a.target_tau,
             policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size, device=cfg.device,
-            generator=torch.Generator(device=cfg.device).manual_seed(seed + 100 + i),
+            generator=torch.Generator().manual_seed(seed + 100 + i),  # replay sampling draws CPU indices
             reach=spaces.subgoal_reach(a.H**i) if (i > 0 and a.relative_subgoals) else None,
             f_state_to_action=spaces.f_state_to_subgoal, fourier_freqs=tuple(a.fourier_freqs),
         ))

@@ -92,7 +92,8 @@ class HACLayer(nn.Module):
         batch = self.buffer.sample()
         t_actor = self.target_actor if self.target_tau is not None else self.actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
-        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, self.generator)
+        # TD3's target noise comes from torch's global RNG (seeded at start): the buffer's generator is CPU
+        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H)
         self.n_updates += 1
         stats = {"critic_loss": c_loss.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
         loss = c_loss

@@ -12,7 +12,7 @@ from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
 from hac.agent import HACAgent
-from hac.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from hac.checkpoint import rng_state, save_checkpoint, set_rng_state
 from hac.evaluation import run_test_episodes
 from hac.policy import HierarchicalPolicy
 from hac.transitions import HindsightGoals, layer_transitions
@@ -37,12 +37,13 @@ class Trainer:
     """Runs training; every argument is explicit (the entry point reads the config).
 
     ``make_collector_env`` / ``eval_env`` are TransformedEnvs carrying the policy state;
-    ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair).
+    ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair);
+    ``updates_per_batch[i]`` is layer i's number of gradient steps after each collected batch.
     """
 
     def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, train_env, eval_env,
                  test_starts: torch.Tensor, test_goals: torch.Tensor, her: HindsightGoals,
-                 total_steps: int, steps_per_batch: int, learning_starts: int, updates_per_batch: int,
+                 total_steps: int, steps_per_batch: int, learning_starts: int, updates_per_batch: list[int],
                  eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
                  stop_success: float | None = None, max_wall_time: float | None = None,
@@ -91,9 +92,6 @@ class Trainer:
         for la, buf in zip(self.agent.layers, state.get("buffers", [])):
             la.buffer.load_state_dict(buf)
 
-    def resume_from(self, path: str | Path) -> None:
-        self.load_state(load_checkpoint(path, map_location=next(self.agent.parameters()).device))
-
     def _checkpoint(self, name: str) -> Path:
         path = save_checkpoint(self.state(), self.out_dir / "checkpoints" / f"{name}.pt")
         self.tracker.log_artifact(path, "checkpoints")
@@ -116,9 +114,10 @@ class Trainer:
     def _update(self) -> dict[str, float]:
         metrics = {}
         for la in self.agent.layers:
-            if len(la.buffer) < la.buffer._batch_size:
+            n = self.updates_per_batch[la.index]
+            if n == 0 or len(la.buffer) < la.buffer._batch_size:
                 continue
-            stats = [la.update() for _ in range(self.updates_per_batch)]
+            stats = [la.update() for _ in range(n)]
             for name in stats[0]:
                 vals = [s[name] for s in stats if name in s]
                 metrics[f"layer{la.index}/{name}"] = float(torch.stack(vals).mean())

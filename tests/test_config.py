@@ -50,12 +50,22 @@ def test_debug_config_shrinks_the_run(conf_dir):
     ("train.num_envs=0", "train.num_envs must be an integer >= 1"),
     ("agent.gamma=0", "agent.gamma must be in (0, 1]"),
     ("device=tpu", "device must be cpu or cuda"),
+    ("train.updates_per_batch=[1,2]", "a list of 3 of them (one per layer)"),
 ])
 def test_bad_values_fail_with_a_clear_message(conf_dir, override, msg):
     cfg = _compose(conf_dir, [override])
     with pytest.raises(ConfigError) as e:
         validate(cfg)
     assert msg in str(e.value)
+
+
+def test_updates_per_batch_per_layer(conf_dir):
+    from hac.factory import updates_per_layer
+
+    assert updates_per_layer(_compose(conf_dir, ["layers=2", "train.updates_per_batch=7"])) == [7, 7]
+    cfg = _compose(conf_dir, ["layers=2", "train.updates_per_batch=[5,9]"])
+    validate(cfg)
+    assert updates_per_layer(cfg) == [5, 9]
 
 
 def test_td3_needs_two_critics(conf_dir):

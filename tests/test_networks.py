@@ -1,6 +1,7 @@
 import math
 
 import torch
+from tensordict import TensorDict
 
 from envs.four_rooms import PointMazeEnv
 from hac import keys
@@ -32,18 +33,23 @@ def test_bellman_target_is_clipped():
     assert torch.allclose(y, torch.tensor([-5.0, 0.0, -1.0 + 0.98 * 2.0, -5.0]).clamp(max=0.0))
 
 
+def _batch(n: int, done: bool) -> tuple[torch.Tensor, TensorDict]:
+    """``n`` transitions at random states with reward -1 that stay put, all terminal or none."""
+    s = torch.rand(n, 2) * 11
+    return s, TensorDict({keys.T_STATE: s, keys.T_GOAL: s, keys.T_ACTION: torch.zeros(n, 2), keys.T_REWARD: -torch.ones(n),
+                          keys.T_NEXT_STATE: s, keys.T_DONE: torch.full((n,), done)}, batch_size=[n])
+
+
 def test_update_moves_q_toward_the_target_and_stays_bounded():
     agent = make_agent(k=1, H=5, batch_size=64)
     layer = agent.layers[0]
     n = 256
-    from tensordict import TensorDict
-    s = torch.rand(n, 2) * 11
-    batch = TensorDict({keys.T_STATE: s, keys.T_GOAL: s, keys.T_ACTION: torch.zeros(n, 2), keys.T_REWARD: -torch.ones(n),
-                        keys.T_NEXT_STATE: s, keys.T_DONE: torch.ones(n, dtype=torch.bool)}, batch_size=[n])
+    s, batch = _batch(n, done=True)
     layer.add(batch)
     for _ in range(150):
         stats = layer.update()
-    q = layer.Q(s, s, torch.zeros(n, 2))
+    with torch.no_grad():
+        q = layer.Q(s, s, torch.zeros(n, 2))
     assert float(q.mean()) < -0.8 and bool((q >= -5).all())  # terminal reward -1 learned
     assert set(stats) >= {"critic_loss", "q_mean", "actor_loss"}
 
@@ -51,11 +57,7 @@ def test_update_moves_q_toward_the_target_and_stays_bounded():
 def test_td3_uses_the_minimum_over_the_ensemble():
     agent = make_agent(k=1, H=5, n_critics=2)
     layer = agent.layers[0]
-    from tensordict import TensorDict
-    n = 8
-    s = torch.rand(n, 2) * 11
-    batch = TensorDict({keys.T_STATE: s, keys.T_GOAL: s, keys.T_ACTION: torch.zeros(n, 2), keys.T_REWARD: -torch.ones(n),
-                        keys.T_NEXT_STATE: s, keys.T_DONE: torch.zeros(n, dtype=torch.bool)}, batch_size=[n])
+    s, batch = _batch(8, done=False)
     cfg = LossConfig(algo="td3", target_noise=0.0)
     _, q, y = critic_loss(layer.critic, layer.critic, layer.actor, batch, cfg, 5)
     q2 = layer.critic(s, s, layer.actor(s, s)).min(0).values
