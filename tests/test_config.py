@@ -10,7 +10,7 @@ def _compose(conf_dir, overrides):
         return compose("train", overrides=overrides)
 
 
-@pytest.mark.parametrize("env", ["four_rooms", "four_rooms_55"])
+@pytest.mark.parametrize("env", ["four_rooms", "four_rooms_55", "two_rooms"])
 @pytest.mark.parametrize("layers", [1, 2, 3])
 def test_every_env_and_layer_count_composes_and_builds(conf_dir, env, layers):
     cfg = _compose(conf_dir, [f"env={env}", f"layers={layers}"])
