@@ -17,6 +17,7 @@ train:
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)
+  stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes
   eval_every: 4_000          # env steps between test runs
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
   eval_seed: 12345

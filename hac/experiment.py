@@ -65,7 +65,7 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
             learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg), eval_every=t.eval_every,
             checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
             generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
-            save_buffers=t.save_buffers,
+            stacked_updates=t.stacked_updates, save_buffers=t.save_buffers,
             progress=t.progress,
         )
         if resume_state is not None:

@@ -81,15 +81,16 @@ class HACLayer(nn.Module):
             return q
         return q.min(0).values if reduce == "min" else q.mean(0)
 
-    def update(self) -> dict[str, torch.Tensor]:
+    def update(self, batch: TensorDict | None = None) -> dict[str, torch.Tensor]:
         """One gradient step of critic and (every ``policy_delay`` steps) actor on a sampled batch.
 
         Both losses are summed and trained by one backward pass: the actor's loss sees the critic's
         weights as constants, and the critic's target is computed without gradients, so each network
         gets exactly its own gradient. The actor is improved against the critic from before this step.
-        Returns tensors of the step's statistics.
+        Returns tensors of the step's statistics. ``batch``: use it instead of sampling one.
         """
-        batch = self.buffer.sample()
+        if batch is None:
+            batch = self.buffer.sample()
         t_actor = self.target_actor if self.target_tau is not None else self.actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
         # TD3's target noise comes from torch's global RNG (seeded at start): the buffer's generator is CPU

@@ -15,6 +15,7 @@ from hac.agent import HACAgent
 from hac.checkpoint import rng_state, save_checkpoint, set_rng_state
 from hac.evaluation import run_test_episodes
 from hac.policy import HierarchicalPolicy
+from hac.stacked import can_stack, stacked_update
 from hac.transitions import HindsightGoals, layer_transitions
 
 
@@ -38,7 +39,8 @@ class Trainer:
 
     ``make_collector_env`` / ``eval_env`` are TransformedEnvs carrying the policy state;
     ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair);
-    ``updates_per_batch[i]`` is layer i's number of gradient steps after each collected batch.
+    ``updates_per_batch[i]`` is layer i's number of gradient steps after each collected batch;
+    ``stacked_updates`` runs them for all layers at once where the layers allow (``hac.stacked``).
     """
 
     def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, train_env, eval_env,
@@ -46,7 +48,7 @@ class Trainer:
                  total_steps: int, steps_per_batch: int, learning_starts: int, updates_per_batch: list[int],
                  eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
-                 stop_success: float | None = None, max_wall_time: float | None = None,
+                 stop_success: float | None = None, max_wall_time: float | None = None, stacked_updates: bool = True,
                  save_buffers: bool = False, progress: bool = True,
                  on_eval: Callable[[CurvePoint], None] | None = None):
         self.agent, self.policy, self.train_env, self.eval_env = agent, policy, train_env, eval_env
@@ -56,7 +58,7 @@ class Trainer:
         self.eval_every, self.checkpoint_every, self.episode_limit = eval_every, checkpoint_every, episode_limit
         self.out_dir = Path(out_dir)
         self.tracker, self.generators, self.config = tracker, generators, config or {}
-        self.stop_success, self.max_wall_time = stop_success, max_wall_time
+        self.stop_success, self.max_wall_time, self.stacked_updates = stop_success, max_wall_time, stacked_updates
         self.save_buffers, self.progress, self.on_eval = save_buffers, progress, on_eval
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
@@ -112,6 +114,13 @@ class Trainer:
         return res.success_rate
 
     def _update(self) -> dict[str, float]:
+        layers = list(self.agent.layers)
+        counts = set(self.updates_per_batch)
+        if (self.stacked_updates and len(counts) == 1 and can_stack(layers)
+                and all(len(la.buffer) >= la.buffer._batch_size for la in layers)):
+            steps = [stacked_update(layers) for _ in range(counts.pop())]
+            return {f"layer{la.index}/{name}": float(torch.stack([st[la.index][name] for st in steps if name in st[la.index]]).mean())
+                    for la in layers for name in steps[0][la.index]} if steps else {}
         metrics = {}
         for la in self.agent.layers:
             n = self.updates_per_batch[la.index]

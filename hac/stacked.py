@@ -1,0 +1,127 @@
+"""One gradient step for every layer at once, when the layers' networks have the same shapes.
+
+In the point maze every layer maps (s, g) of the same sizes to an action of the same size, so the k
+actors (and the k critics) can run as one batched matmul per network layer. On a small CPU the
+update cost is mostly per-operation overhead, so this is about k times fewer operations for the
+same mathematics: each layer's loss, gradient and optimiser step are exactly those of
+``HACLayer.update`` on the same batch.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from hac import keys
+from hac.layer import HACLayer
+from hac.loss import bellman_target
+
+
+def _stack_mlp(nets, detach: bool = False):
+    """Weights of k ``EnsembleMLP`` of n networks each -> list of ``(k*n, in, out)``, ``(k*n, 1, out)``."""
+    out = []
+    for ws, bs in zip(zip(*[n.weights for n in nets]), zip(*[n.biases for n in nets])):
+        w, b = torch.cat(ws), torch.cat(bs)
+        out.append((w.detach(), b.detach()) if detach else (w, b))
+    return out
+
+
+def _run(params, x: torch.Tensor) -> torch.Tensor:
+    """``x (k*n, B, in) -> (k*n, B, out)`` through stacked ReLU layers."""
+    last = len(params) - 1
+    for i, (w, b) in enumerate(params):
+        x = torch.baddbmm(b, x, w)
+        if i < last:
+            x = torch.relu(x)
+    return x
+
+
+def _buf(layers, module: str, name: str) -> torch.Tensor:
+    return torch.stack([getattr(getattr(la, module), name) for la in layers]).unsqueeze(1)  # (k, 1, d)
+
+
+def can_stack(layers: list[HACLayer]) -> bool:
+    """True when every layer's actor and critic have the same shapes and settings."""
+    a = layers[0]
+    same = lambda f: all(f(la) == f(a) for la in layers)  # noqa: E731
+    return (len(layers) > 1
+            and same(lambda la: [tuple(w.shape) for w in la.actor.net.weights])
+            and same(lambda la: [tuple(w.shape) for w in la.critic.net.weights])
+            and same(lambda la: (la.actor.features.freqs.numel(), la.critic.features.freqs.numel()))
+            and same(lambda la: (la.H, la.loss_cfg, la.target_tau is None, la.policy_delay, la.buffer._batch_size)))
+
+
+def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = None) -> list[dict[str, torch.Tensor]]:
+    """``HACLayer.update`` for all layers in one pass (see the module docstring); ``can_stack`` must hold."""
+    k, first = len(layers), layers[0]
+    cfg, H = first.loss_cfg, first.H
+    n = first.critic.net.n
+    if batches is None:
+        batches = [la.buffer.sample() for la in layers]
+    b = torch.stack(batches)  # (k, B)
+    s, g, a, s2 = b[keys.T_STATE], b[keys.T_GOAL], b[keys.T_ACTION], b[keys.T_NEXT_STATE]
+    has_targets = first.target_tau is not None
+    actors = [la.actor for la in layers]
+    critics = [la.critic for la in layers]
+    t_actors = [la.target_actor for la in layers] if has_targets else actors
+    t_critics = [la.target_critic for la in layers] if has_targets else critics
+
+    s_c, s_h = _buf(layers, "actor", "s_c"), _buf(layers, "actor", "s_h")
+    g_c, g_h = _buf(layers, "actor", "g_c"), _buf(layers, "actor", "g_h")
+    a_c, a_h = _buf(layers, "actor", "a_c"), _buf(layers, "actor", "a_h")
+    relative = torch.tensor([la.actor.reach is not None for la in layers], device=s.device).view(k, 1, 1)
+    reach = torch.stack([la.actor.reach if la.actor.reach is not None else la.actor.a_h for la in layers]).unsqueeze(1)
+    f_s = first.actor.f_state_to_action
+
+    def features(net, x):
+        return net.features(x)
+
+    def pre_tanh(nets, params, s_, g_):
+        x = features(nets[0], torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h], -1))  # (k, B, in)
+        return _run(params, x)  # (k, B, da)
+
+    def squash(s_, pre):
+        base = torch.where(relative, f_s(s_) if f_s is not None else a_c, a_c)
+        scale = torch.where(relative, reach, a_h)
+        return torch.maximum(torch.minimum(base + scale * torch.tanh(pre), a_c + a_h), a_c - a_h)
+
+    def logits(nets, params, s_, g_, a_):
+        x = features(nets[0], torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h, (a_ - a_c) / a_h], -1))
+        x = x.unsqueeze(1).expand(k, n, *x.shape[1:]).reshape(k * n, *x.shape[1:])
+        return (_run(params, x)[..., 0] + critics[0].q_offset).reshape(k, n, -1)  # (k, n, B)
+
+    with torch.no_grad():
+        a2 = squash(s2, pre_tanh(t_actors, _stack_mlp([t.net for t in t_actors]), s2, g))
+        if cfg.algo == "td3":
+            noise = (torch.randn(a2.shape, device=a2.device) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            a2 = torch.maximum(torch.minimum(a2 + noise * a_h, a_c + a_h), a_c - a_h)
+        q2 = -H * torch.sigmoid(logits(t_critics, _stack_mlp([t.net for t in t_critics]), s2, g, a2))
+        q2 = q2.min(1).values if cfg.algo == "td3" else q2.mean(1)  # (k, B)
+        y = bellman_target(b[keys.T_REWARD].reshape(k, -1), b[keys.T_DONE].reshape(k, -1), q2, cfg.gamma, H)
+    critic_params = _stack_mlp([c.net for c in critics])
+    q = -H * torch.sigmoid(logits(critics, critic_params, s, g, a))  # (k, n, B)
+    c_loss = ((q - y.unsqueeze(1)) ** 2).mean(-1).sum(-1)  # (k,) as critic_loss per layer
+    for la in layers:
+        la.n_updates += 1
+    actor_step = first.n_updates % first.policy_delay == 0
+    loss = c_loss.sum()
+    if actor_step:
+        pre = pre_tanh(actors, _stack_mlp([ac.net for ac in actors]), s, g)
+        z = logits(critics, [(w.detach(), bb.detach()) for w, bb in critic_params], s, g, squash(s, pre))
+        a_loss = z.mean((1, 2)) if cfg.actor_objective == "logit" else (H * torch.sigmoid(z)).mean((1, 2))
+        if cfg.actor_reg > 0:
+            a_loss = a_loss + cfg.actor_reg * (pre**2).mean((1, 2))
+        loss = loss + a_loss.sum()
+    for la in layers:
+        la.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    stats = []
+    for i, la in enumerate(layers):
+        la.optimizer.step()
+        if actor_step and has_targets:
+            la._polyak()
+        st = {"critic_loss": c_loss[i].detach(), "q_mean": q[i].detach().mean(), "target_mean": y[i].mean()}
+        if actor_step:
+            st["actor_loss"] = a_loss[i].detach()
+        stats.append(st)
+    return stats
