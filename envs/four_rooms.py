@@ -16,7 +16,7 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.geodesic import GeodesicDistance
-from envs.grid_maze import MAZES, is_free, move, parse_maze, sample_free
+from envs.grid_maze import MAZES, is_free, move, padded_walls, parse_maze, sample_free
 from envs.spaces import Box, PointMazeSpaces, reached
 from hac import keys
 
@@ -52,6 +52,7 @@ class PointMazeEnv(EnvBase):
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.walls = parse_maze(list(maze), resize_factor).to(self.device)
+        self._blocked = padded_walls(self.walls)
         self.max_steps = max_steps
         self.n_substeps = n_substeps
         self.action_noise = action_noise
@@ -139,7 +140,7 @@ class PointMazeEnv(EnvBase):
         if self.action_noise > 0:
             noise = torch.randn(action.shape, generator=self.rng, device=self.device) * self.action_noise
             action = (action + noise).clamp(-1.0, 1.0)
-        self._pos = move(self.walls, self._pos, action, self.n_substeps)
+        self._pos = move(self.walls, self._pos, action, self.n_substeps, blocked=self._blocked)
         self._steps += 1
         success = reached(self._pos, self._goal, self.spaces.goal_threshold).unsqueeze(-1)
         truncated = (self._steps >= self.max_steps).unsqueeze(-1) & ~success

@@ -65,40 +65,50 @@ def is_free(walls: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
     return inside & ~walls[r, c]
 
 
+def padded_walls(walls: torch.Tensor) -> torch.Tensor:
+    """Walls with a one-cell wall border, flattened ``((n_rows + 2) * (n_cols + 2),)``: a position's
+    cell is found with one gather and no bounds tests (see ``move``)."""
+    return torch.nn.functional.pad(walls, (1, 1, 1, 1), value=True).reshape(-1)
+
+
 def move(
-    walls: torch.Tensor, pos: torch.Tensor, delta: torch.Tensor, n_substeps: int, trace: bool = False
+    walls: torch.Tensor, pos: torch.Tensor, delta: torch.Tensor, n_substeps: int, trace: bool = False,
+    blocked: torch.Tensor | None = None,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """Move ``pos (B, 2)`` by ``delta (B, 2)`` in ``n_substeps`` substeps without crossing walls.
 
     Each substep moves one axis at a time by ``delta / n_substeps``; an axis move that would end in a
     wall is skipped (the point slides along walls). Since a substep is shorter than a cell and
     axes move separately, the point never cuts a wall corner. With ``trace`` also returns every
-    intermediate position, ``(2 * n_substeps, B, 2)``.
+    intermediate position, ``(2 * n_substeps, B, 2)``. ``blocked``: ``padded_walls(walls)``, if the
+    caller keeps it.
     """
     n_rows, n_cols = walls.shape
-    # walls with a one-cell border, flattened: one gather per check, no bounds tests
-    blocked = torch.nn.functional.pad(walls, (1, 1, 1, 1), value=True).reshape(-1)
+    if blocked is None:
+        blocked = padded_walls(walls)
     stride = n_cols + 2
+
+    def cell(x: torch.Tensor, n: int) -> torch.Tensor:  # padded cell index along one axis
+        return (torch.floor(x).clamp(-1, n) + 1).long()
+
     row, col = pos[:, 0].clone(), pos[:, 1].clone()
+    r_cell, c_cell = cell(row, n_rows), cell(col, n_cols)
     step_r, step_c = delta[:, 0] / n_substeps, delta[:, 1] / n_substeps
-    r_cell = (torch.floor(row).clamp(-1, n_rows) + 1).long()
-    c_cell = (torch.floor(col).clamp(-1, n_cols) + 1).long()
     points = []
     for _ in range(n_substeps):
-        cand = row + step_r
-        cand_cell = (torch.floor(cand).clamp(-1, n_rows) + 1).long()
-        ok = ~blocked[cand_cell * stride + c_cell]
-        row = torch.where(ok, cand, row)
-        r_cell = torch.where(ok, cand_cell, r_cell)
-        if trace:
-            points.append(torch.stack([row, col], -1))
-        cand = col + step_c
-        cand_cell = (torch.floor(cand).clamp(-1, n_cols) + 1).long()
-        ok = ~blocked[r_cell * stride + cand_cell]
-        col = torch.where(ok, cand, col)
-        c_cell = torch.where(ok, cand_cell, c_cell)
-        if trace:
-            points.append(torch.stack([row, col], -1))
+        for axis in (0, 1):
+            if axis == 0:
+                cand = row + step_r
+                cand_cell = cell(cand, n_rows)
+                ok = ~blocked[cand_cell * stride + c_cell]
+                row, r_cell = torch.where(ok, cand, row), torch.where(ok, cand_cell, r_cell)
+            else:
+                cand = col + step_c
+                cand_cell = cell(cand, n_cols)
+                ok = ~blocked[r_cell * stride + cand_cell]
+                col, c_cell = torch.where(ok, cand, col), torch.where(ok, cand_cell, c_cell)
+            if trace:
+                points.append(torch.stack([row, col], -1))
     new = torch.stack([row, col], -1)
     return (new, torch.stack(points)) if trace else new
 
