@@ -13,12 +13,12 @@ num_threads: 1       # torch threads: small MLPs run fastest on one
 
 train:
   total_steps: 200_000       # env steps
-  num_envs: 16               # parallel envs in the batched env
+  num_envs: 64               # parallel envs in the batched env (more envs: more upper-layer data per update)
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)
   stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes
-  eval_every: 4_000          # env steps between test runs
+  eval_every: 8_000          # env steps between test runs
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
   eval_seed: 12345
   stop_success: null         # stop once test success reaches this (e.g. 0.9); null: run to total_steps
