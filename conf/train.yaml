@@ -12,7 +12,7 @@ device: cpu          # or cuda
 num_threads: 1       # torch threads: small MLPs run fastest on one
 
 train:
-  total_steps: 200_000       # env steps
+  total_steps: 400_000       # env steps (64 envs reach 90% on FourRooms at 250k-300k, ~2-2.5 min)
   num_envs: 64               # parallel envs in the batched env (more envs: more upper-layer data per update)
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
