@@ -73,11 +73,8 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = No
     reach = torch.stack([la.actor.reach if la.actor.reach is not None else la.actor.a_h for la in layers]).unsqueeze(1)
     f_s = first.actor.f_state_to_action
 
-    def features(net, x):
-        return net.features(x)
-
     def pre_tanh(nets, params, s_, g_):
-        x = features(nets[0], torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h], -1))  # (k, B, in)
+        x = nets[0].features(torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h], -1))  # (k, B, in)
         return _run(params, x)  # (k, B, da)
 
     def squash(s_, pre):
@@ -86,7 +83,7 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = No
         return torch.maximum(torch.minimum(base + scale * torch.tanh(pre), a_c + a_h), a_c - a_h)
 
     def logits(nets, params, s_, g_, a_):
-        x = features(nets[0], torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h, (a_ - a_c) / a_h], -1))
+        x = nets[0].features(torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h, (a_ - a_c) / a_h], -1))
         x = x.unsqueeze(1).expand(k, n, *x.shape[1:]).reshape(k * n, *x.shape[1:])
         return (_run(params, x)[..., 0] + critics[0].q_offset).reshape(k, n, -1)  # (k, n, B)
 
