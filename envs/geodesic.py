@@ -36,13 +36,23 @@ def segments_clear(p: torch.Tensor, q: torch.Tensor, rects: torch.Tensor) -> tor
     return ~((leave - enter) > _EPS).any(-1)
 
 
-def convex_corners(walls: torch.Tensor) -> torch.Tensor:
-    """Lattice points ``(C, 2)`` with exactly one wall among their four cells."""
-    n_rows, n_cols = walls.shape
+def convex_corners(walls: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """Lattice points ``(C, 2)`` with exactly one wall among their four cells.
+
+    ``margin > 0`` moves each corner that far (per axis) away from its wall cell, into free space.
+    """
     w = walls.int()
-    count = w[:-1, :-1] + w[:-1, 1:] + w[1:, :-1] + w[1:, 1:]  # lattice points (1..n-1)
+    quads = (w[:-1, :-1], w[:-1, 1:], w[1:, :-1], w[1:, 1:])  # lattice points (1..n-1)
+    count = sum(quads)
     idx = torch.nonzero(count == 1)
-    return (idx + 1).float()
+    corners = (idx + 1).float()
+    if margin > 0 and len(idx):
+        r, c = idx[:, 0], idx[:, 1]
+        # which of the four cells is the wall: (-1, -1), (-1, +1), (+1, -1), (+1, +1) as seen from the corner
+        side = torch.tensor([[-1.0, -1.0], [-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]])
+        which = torch.stack([q[r, c] for q in quads], -1).float().argmax(-1)
+        corners = corners - margin * side[which]
+    return corners
 
 
 class GeodesicDistance:
@@ -50,12 +60,15 @@ class GeodesicDistance:
 
     Built once per maze (``walls (n_rows, n_cols)`` bool); queries are batched:
     ``__call__(p (N, 2), q (N, 2)) -> (N,)``; ``inf`` where either point lies in a wall.
+    ``corner_margin > 0`` routes paths that far off the wall corners (slightly longer than the exact
+    distance, but every path point is strictly inside free space): what an agent that follows the
+    path (``next_waypoint``, ``walk``) needs.
     """
 
-    def __init__(self, walls: torch.Tensor, chunk_elems: int = 4_000_000):
+    def __init__(self, walls: torch.Tensor, chunk_elems: int = 4_000_000, corner_margin: float = 0.0):
         self.walls = walls
         self.rects = wall_rectangles(walls)
-        self.corners = convex_corners(walls)
+        self.corners = convex_corners(walls, corner_margin)
         self.chunk_elems = chunk_elems
         c = self.corners
         dist = torch.cdist(c, c)
@@ -87,9 +100,47 @@ class GeodesicDistance:
             segments_clear(p, q, self.rects), (p - q).norm(dim=-1), torch.full((len(p),), float("inf"))
         )
         if len(self.corners):
-            pa = self._to_corners(p)  # (N, C)
-            qb = self._to_corners(q)
+            pa, qb = self._to_corners(torch.cat([p, q])).split(len(p))  # (N, C) each
             via_b = (pa.unsqueeze(-1) + self.corner_dist.unsqueeze(0)).amin(1)  # (N, C): p ~> b
             direct = torch.minimum(direct, (via_b + qb).amin(-1))
         blocked = ~(is_free(self.walls, p) & is_free(self.walls, q))
         return torch.where(blocked, torch.full_like(direct, float("inf")), direct)
+
+    def _corners_to(self, q: torch.Tensor) -> torch.Tensor:
+        """``(N, 2) -> (N, C)``: path length from each corner to ``q``."""
+        return (self.corner_dist.unsqueeze(0) + self._to_corners(q).unsqueeze(1)).amin(-1)
+
+    def next_waypoint(self, p: torch.Tensor, q: torch.Tensor, skip: float = 1e-4,
+                      corners_to_q: torch.Tensor | None = None) -> torch.Tensor:
+        """First point after ``p`` on the shortest path ``p -> q``: ``q`` itself where it is in
+        sight, else the first corner. ``(N, 2), (N, 2) -> (N, 2)``; corners within ``skip`` of ``p``
+        are passed (the path is already there). ``corners_to_q``: ``_corners_to(q)``, if the caller
+        keeps it."""
+        if not len(self.corners):
+            return q.clone()
+        targets = torch.cat([q.unsqueeze(1), self.corners.unsqueeze(0).expand(len(p), -1, -1)], 1)  # (N, 1 + C, 2)
+        clear = segments_clear(p.unsqueeze(1).expand_as(targets), targets, self.rects)
+        dist = (targets - p.unsqueeze(1)).norm(dim=-1)
+        pa = torch.where(clear[:, 1:] & (dist[:, 1:] >= skip), dist[:, 1:], torch.full_like(dist[:, 1:], float("inf")))
+        to_q = self._corners_to(q) if corners_to_q is None else corners_to_q
+        best = (pa + to_q).argmin(-1)
+        return torch.where(clear[:, :1], q, self.corners[best])
+
+    def walk(self, p: torch.Tensor, q: torch.Tensor, length: torch.Tensor | float) -> torch.Tensor:
+        """The point ``length`` along the shortest path from ``p`` toward ``q`` (``q`` if the path is
+        shorter). ``(N, 2), (N, 2), (N,) | float -> (N, 2)``."""
+        cur = p.clone()
+        left = torch.as_tensor(length, dtype=p.dtype, device=p.device).expand(len(p)).clone()
+        to_q = self._corners_to(q) if len(self.corners) else None
+        for _ in range(len(self.corners) + 1):
+            active = left > 0
+            if not bool(active.any()):
+                break
+            w = self.next_waypoint(cur, q, corners_to_q=to_q)
+            seg = (w - cur).norm(dim=-1)
+            frac = torch.where(seg > left, left / seg.clamp(min=1e-12), torch.ones_like(seg))
+            nxt = cur + (w - cur) * frac.unsqueeze(-1)
+            cur = torch.where(active.unsqueeze(-1), nxt, cur)
+            at_q = (w == q).all(-1)
+            left = torch.where(active & ~at_q, left - seg, torch.zeros_like(left))
+        return cur

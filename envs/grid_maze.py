@@ -131,16 +131,65 @@ def sample_free(walls: torch.Tensor, n: int, generator: torch.Generator | None =
 
 
 def wall_rectangles(walls: torch.Tensor) -> torch.Tensor:
-    """Walls merged into horizontal runs: ``(R, 4)`` rectangles ``(r0, c0, r1, c1)``."""
+    """Walls as few rectangles ``(R, 4)`` ``(r0, c0, r1, c1)``: horizontal runs of wall cells, merged
+    with the same run in the rows below (a resized maze has as many rectangles as the original)."""
+    open_runs: dict[tuple[int, int], int] = {}  # (c0, c1) -> r0 of the rectangle still growing
     rects = []
-    for r, row in enumerate(walls.tolist()):
-        c = 0
+    rows = walls.tolist()
+    for r, row in enumerate([*rows, [False] * walls.shape[1]]):
+        runs, c = set(), 0
         while c < len(row):
             if row[c]:
                 start = c
                 while c < len(row) and row[c]:
                     c += 1
-                rects.append((r, start, r + 1, c))
+                runs.add((start, c))
             else:
                 c += 1
+        for run in list(open_runs):
+            if run not in runs:
+                rects.append((open_runs.pop(run), run[0], r, run[1]))
+        for run in runs:
+            open_runs.setdefault(run, r)
+    rects.sort()
     return torch.tensor(rects, dtype=torch.float32).reshape(-1, 4)
+
+
+def room_labels(rows: Sequence[str], resize_factor: int = 1) -> torch.Tensor:
+    """Room index of every cell, ``(n_rows, n_cols)`` long: -1 for walls and doors.
+
+    Rooms are found on the map as given (before resizing): a door is a free cell with walls on two
+    opposite sides; the rooms are the 4-connected regions of the remaining free cells. Resizing
+    repeats the labels, so a position's room is ``labels[floor(row), floor(col)]``.
+    """
+    walls = parse_maze(rows, 1)
+    n_rows, n_cols = walls.shape
+    wall = lambda r, c: not (0 <= r < n_rows and 0 <= c < n_cols) or bool(walls[r, c])
+    labels = [[-1] * n_cols for _ in range(n_rows)]
+    door = [[(not wall(r, c)) and ((wall(r - 1, c) and wall(r + 1, c)) or (wall(r, c - 1) and wall(r, c + 1)))
+             for c in range(n_cols)] for r in range(n_rows)]
+    room = 0
+    for r0 in range(n_rows):
+        for c0 in range(n_cols):
+            if wall(r0, c0) or door[r0][c0] or labels[r0][c0] >= 0:
+                continue
+            stack = [(r0, c0)]
+            labels[r0][c0] = room
+            while stack:
+                r, c = stack.pop()
+                for rr, cc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+                    if not wall(rr, cc) and not door[rr][cc] and labels[rr][cc] < 0:
+                        labels[rr][cc] = room
+                        stack.append((rr, cc))
+            room += 1
+    t = torch.tensor(labels, dtype=torch.long)
+    return t.repeat_interleave(resize_factor, 0).repeat_interleave(resize_factor, 1)
+
+
+def room_of(labels: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """``pos (..., 2)`` -> room index ``(...)`` (-1 in walls, doors and outside)."""
+    n_rows, n_cols = labels.shape
+    cell = torch.floor(pos).long()
+    inside = (cell[..., 0] >= 0) & (cell[..., 0] < n_rows) & (cell[..., 1] >= 0) & (cell[..., 1] < n_cols)
+    lab = labels.to(pos.device)[cell[..., 0].clamp(0, n_rows - 1), cell[..., 1].clamp(0, n_cols - 1)]
+    return torch.where(inside, lab, torch.full_like(lab, -1))

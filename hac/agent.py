@@ -15,25 +15,44 @@ class HACAgent(nn.Module):
     the top layer's goals are in G. ``pi(i, s, g)`` and ``Q(i, s, g, a)`` are batched calls.
     """
 
-    def __init__(self, layers: list[HACLayer], spaces, H: int):
+    def __init__(self, layers: list[HACLayer], spaces, H: int, top_goal_space: str = "goal"):
         super().__init__()
         if len(layers) < 1:
             raise ValueError(f"layers must be >= 1, got {len(layers)}")
+        if top_goal_space not in ("goal", "subgoal"):
+            raise ValueError(f"top_goal_space must be 'goal' or 'subgoal', got {top_goal_space!r}")
         self.layers = nn.ModuleList(layers)
         self.spaces = spaces
         self.H = H
+        self.top_goal_space = top_goal_space
 
     @property
     def k(self) -> int:
         return len(self.layers)
 
+    def goal_in_g(self, i: int) -> bool:
+        """Whether layer i's goals are in G (the top layer's) rather than V."""
+        return i == self.k - 1 and self.top_goal_space == "goal"
+
     def goal_threshold(self, i: int) -> torch.Tensor:
         """Threshold of layer i's goal test: G's for the top layer, V's below."""
-        return self.spaces.goal_threshold if i == self.k - 1 else self.spaces.subgoal_threshold
+        return self.spaces.goal_threshold if self.goal_in_g(i) else self.spaces.subgoal_threshold
 
     def achieved(self, i: int, s: torch.Tensor) -> torch.Tensor:
         """State ``s (..., dim S)`` projected into layer i's goal space."""
-        return self.spaces.f_state_to_goal(s) if i == self.k - 1 else self.spaces.f_state_to_subgoal(s)
+        return self.spaces.f_state_to_goal(s) if self.goal_in_g(i) else self.spaces.f_state_to_subgoal(s)
+
+    def to_layer_goal(self, i: int, g: torch.Tensor) -> torch.Tensor:
+        """A goal ``g (..., dim G)`` as layer i's goal (``f_{G->V}`` below the top)."""
+        return g if self.goal_in_g(i) else self.spaces.f_goal_to_subgoal(g)
+
+    def sub(self, m: int) -> HACAgent:
+        """Layers 0..m as a hierarchy of their own (layer m at the top, its goals in V unless m is the top)."""
+        if not 0 <= m < self.k:
+            raise ValueError(f"layer index must be in [0, {self.k - 1}], got {m}")
+        if m == self.k - 1:
+            return self
+        return HACAgent(list(self.layers[: m + 1]), self.spaces, self.H, top_goal_space="subgoal")
 
     def pi(self, i: int, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         return self.layers[i].pi(s, g)

@@ -1,1 +1,10 @@
-"""Planners over a trained hierarchy (vanilla HAC, HAC-RRT, PRM from the replay buffer): see issue 3."""
+"""Planners on a trained HAC hierarchy, one file each, behind one contract (``planners.base``).
+
+``PLANNERS`` maps the config name (``planner=vanilla|rrt|prm``) to the class.
+"""
+
+from planners.prm import BufferPRM
+from planners.rrt import HACRRT
+from planners.vanilla import VanillaHAC
+
+PLANNERS = {"vanilla": VanillaHAC, "rrt": HACRRT, "prm": BufferPRM}

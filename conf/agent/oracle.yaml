@@ -1,0 +1,7 @@
+# The exact oracle agent for the point maze (envs/oracle.py): Q and policies from the geodesic
+# distance, no training. python evaluate.py agent=oracle planner=rrt
+oracle: true
+H: 5
+corner_margin: 0.15     # paths keep this far from wall corners
+reach_fraction: 0.8     # a subgoal of layer i lies this fraction of H^i steps along the path
+buffer_states: 2000     # states (uniform over free space) in each layer's buffer, for prm

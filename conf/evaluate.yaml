@@ -1,0 +1,38 @@
+# python evaluate.py checkpoint=<path|run id> planner=rrt episodes=50
+# python evaluate.py -m planner=vanilla,rrt,prm checkpoint=...      (same pairs for every planner)
+# python evaluate.py agent=oracle planner=prm                       (no training needed)
+defaults:
+  - _self_
+  - env: four_rooms
+  - agent: hac
+  - planner: rrt
+  - logger: mlflow
+  - optional debug: null
+
+checkpoint: null      # a checkpoint file or an MLflow run id (its env, agent and layers are used); null: agent=oracle
+layers: 3             # only for agent=oracle (a checkpoint brings its own)
+seed: 0               # planner randomness
+device: cpu
+num_threads: 1
+episodes: 50
+pairs: cross_room     # cross_room: start and goal in different rooms; uniform: anywhere in free space
+pair_seed: 2024       # the (start, goal) list: the same seed gives every planner the same pairs
+budget:
+  max_time: 2.0       # seconds per solve
+  max_iterations: null
+execute:
+  max_steps: null     # episode limit; null: H ** layers
+  waypoint_steps: null  # primitive steps per waypoint; null: H ** (layer + 1)
+  replan: false       # re-plan from the current state when a waypoint is missed
+  max_replans: 3
+buckets: [0, 5, 10, 20, 40, 80]   # geodesic start-goal distance bucket edges, for success by distance
+out: null             # JSON path; null: <run dir>/evaluation.json
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}_${planner.name}
+  sweep:
+    dir: outputs/evaluate_multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${planner.name}

@@ -1,0 +1,25 @@
+"""Evaluate a planner on a trained (or oracle) hierarchy over a seeded, shared list of queries.
+
+    python evaluate.py checkpoint=<path|run id> planner=rrt episodes=50
+    python evaluate.py -m planner=vanilla,rrt,prm checkpoint=...
+    python evaluate.py agent=oracle planner=prm
+"""
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+
+@hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    from planners.experiment import evaluate_from_config
+
+    report = evaluate_from_config(cfg, HydraConfig.get().runtime.output_dir)
+    s = report["summary"]
+    print(f"{report['planner']}: success {s['success_rate']:.2f} [{s['success_ci95_low']:.2f}, {s['success_ci95_high']:.2f}]"
+          f"  plan time median {s['plan_time_median_s'] * 1e3:.1f} ms  path/geodesic {s['path_length_ratio_median']:.2f}")
+    return s["success_rate"]
+
+
+if __name__ == "__main__":
+    main()

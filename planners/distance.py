@@ -1,0 +1,88 @@
+"""The learned distance (paper eq. 4): ``d_i(s, g) = -Q_i(s, g, pi_i(s, g))``, batched and counted.
+
+Every planner asks the agent through this one object, so the statistics (Q and pi evaluations)
+are counted the same way for all of them and nearest-node search is one batched forward pass.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from planners.base import PlanStats
+
+
+class LearnedDistance:
+    """Layer i's distance in its own actions, from the agent's policies and critics.
+
+    ``reduce``: how a critic ensemble is combined (``min``: pessimistic, the largest distance).
+    """
+
+    def __init__(self, agent, reduce: str = "min", chunk: int = 65_536):
+        self.agent, self.reduce, self.chunk = agent, reduce, chunk
+        self.stats = PlanStats()
+
+    def reset_stats(self) -> None:
+        self.stats = PlanStats()
+
+    @torch.no_grad()
+    def pi(self, i: int, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        self.stats.pi_evals += int(s.shape[0])
+        return self.agent.pi(i, s, g)
+
+    @torch.no_grad()
+    def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        self.stats.q_evals += int(s.shape[0])
+        return self.agent.Q(i, s, g, a, reduce=self.reduce)
+
+    @torch.no_grad()
+    def __call__(self, i: int, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        """``(N, dim S), (N, dim goal_i) -> (N,)``: ``-Q_i(s, g, pi_i(s, g))`` (chunked)."""
+        out = []
+        for j in range(0, s.shape[0], self.chunk):
+            sj, gj = s[j : j + self.chunk], g[j : j + self.chunk]
+            out.append(-self.Q(i, sj, gj, self.pi(i, sj, gj)))
+        return torch.cat(out) if out else torch.zeros(0, device=s.device)
+
+    def to_many(self, i: int, states: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Distances from every state ``(M, dim S)`` to one goal ``(dim goal_i,)``: ``(M,)``."""
+        return self(i, states, goal.expand(states.shape[0], -1))
+
+    def from_one(self, i: int, state: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """Distances from one state ``(dim S,)`` to every goal ``(M, dim goal_i)``: ``(M,)``."""
+        return self(i, state.expand(goals.shape[0], -1), goals)
+
+    def pairwise(self, i: int, states: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """``D[u, w] = d_i(states[u], goals[w])``, ``(M, N)``, one batched pass per chunk of rows."""
+        M, N = states.shape[0], goals.shape[0]
+        rows = max(1, self.chunk // max(N, 1))
+        out = []
+        for u in range(0, M, rows):
+            su = states[u : u + rows]
+            s = su.unsqueeze(1).expand(-1, N, -1).reshape(-1, states.shape[-1])
+            g = goals.unsqueeze(0).expand(su.shape[0], -1, -1).reshape(-1, goals.shape[-1])
+            out.append(self(i, s, g).reshape(su.shape[0], N))
+        return torch.cat(out) if out else torch.zeros(0, N, device=states.device)
+
+    def nearest(self, i: int, states: torch.Tensor, goal: torch.Tensor, tie_tol: float | None = 1e-4) -> tuple[int, torch.Tensor]:
+        """Paper Algorithm 3, batched: the index of the state nearest ``goal`` by layer i's
+        distance, and all distances ``(M,)``.
+
+        A layer's Q counts its own actions, so it is flat (0) over everything one action reaches:
+        with ``tie_tol`` set, states within ``tie_tol`` of the best are told apart by the finer
+        layers below (layer i-1's distance, then i-2's, ...), and remaining ties go to the lowest
+        index. ``tie_tol=None`` is the plain loop of Algorithm 3 (lowest index among exact ties).
+        """
+        d = self.to_many(i, states, goal)
+        best = int(torch.argmin(d))
+        if tie_tol is None:
+            return best, d
+        cand = torch.nonzero(d <= d[best] + tie_tol).reshape(-1)
+        g = goal
+        for lower in range(i - 1, -1, -1):
+            if len(cand) <= 1:
+                break
+            if self.agent.goal_in_g(lower + 1):
+                g = self.agent.spaces.f_goal_to_subgoal(g)
+            dl = self.to_many(lower, states[cand], g)
+            cand = cand[dl <= dl.min() + tie_tol]
+        return int(cand[-1]), d

@@ -1,0 +1,126 @@
+"""Run plans in the env: the hierarchy's lower layers reach each waypoint in turn.
+
+All episodes of a batch run at once in one batched env. Each episode is planned first (one
+``solve`` per start / goal pair); then layers 0..``plan.layer`` of the hierarchy, without noise,
+are given the plan's waypoints as goals one after the other. A waypoint is passed when reached
+(the executing layer's goal test) or when its step budget is spent; a missed waypoint can trigger
+a re-plan from the current state. Closed-loop planners (``planner.closed_loop``) choose every next
+waypoint from the current state instead. Success = the env's goal reached within its step limit,
+whatever waypoint was being pursued.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torchrl.envs.utils import step_mdp
+
+from envs.spaces import reached
+from hac import keys
+from hac.policy import HierarchicalPolicy
+from planners.base import Budget, Planner, PlanResult
+
+
+@dataclass
+class Execution:
+    """Per episode ``(N,)``: outcome, executed steps and path length (in G), planning cost summed
+    over every plan made (first plan and re-plans), and the first plan's shape."""
+
+    success: torch.Tensor
+    steps: torch.Tensor
+    path_length: torch.Tensor
+    plan_time: torch.Tensor
+    q_evals: torch.Tensor
+    pi_evals: torch.Tensor
+    nodes: torch.Tensor
+    n_waypoints: torch.Tensor
+    plan_length: torch.Tensor
+    replans: torch.Tensor
+    status: list[str] = field(default_factory=list)
+    plans: list[PlanResult] = field(default_factory=list)
+
+
+def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
+    """Length in G of the polyline ``start, waypoints...``."""
+    pts = torch.cat([start_goal.reshape(1, -1), waypoints])
+    return float((pts[1:] - pts[:-1]).norm(dim=-1).sum())
+
+
+@torch.no_grad()
+def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
+            rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
+            max_replans: int = 3) -> Execution:
+    """Plan and run one episode per (start, goal) pair.
+
+    ``env``: a transformed env with the policy's state (``hac.factory.with_policy_state``) whose
+    batch size is ``len(starts)`` and whose base env has ``queue_reset``. ``waypoint_steps``:
+    primitive steps allowed per waypoint (default H^(layer+1), a full window of the executing layer).
+    """
+    n, sp = starts.shape[0], agent.spaces
+    dev = env.device
+    starts, goals = starts.to(dev), goals.to(dev)
+    plans = [planner.solve(starts[b], goals[b], budget=budget, rng=rng) for b in range(n)]
+    m = plans[0].layer
+    if any(p.layer != m for p in plans):
+        raise ValueError("all plans of one batch must be executed by the same layer")
+    sub = agent.sub(m)
+    policy = HierarchicalPolicy(sub, explore=False)
+    per_wp = waypoint_steps if waypoint_steps is not None else agent.H ** (m + 1)
+    if per_wp < 1:
+        raise ValueError(f"waypoint_steps must be >= 1, got {per_wp}")
+
+    out = Execution(
+        success=torch.zeros(n, dtype=torch.bool), steps=torch.full((n,), max_steps), path_length=torch.zeros(n),
+        plan_time=torch.tensor([p.stats.wall_time for p in plans]), q_evals=torch.tensor([p.stats.q_evals for p in plans]),
+        pi_evals=torch.tensor([p.stats.pi_evals for p in plans]), nodes=torch.tensor([p.stats.nodes for p in plans]),
+        n_waypoints=torch.tensor([len(p.waypoints) for p in plans]),
+        plan_length=torch.tensor([plan_length(sp.f_state_to_goal(starts[b]), plans[b].waypoints) for b in range(n)]),
+        replans=torch.zeros(n, dtype=torch.long), status=[p.status.value for p in plans], plans=list(plans),
+    )
+    env.base_env.queue_reset(sp.f_state_to_goal(starts), goals)
+    td = env.reset()
+    idx = [0] * n
+    spent = torch.zeros(n, dtype=torch.long, device=dev)
+    target = torch.zeros(n, sub.layers[m].goal_box.dim, device=dev)
+    need = torch.ones(n, dtype=torch.bool, device=dev)
+    done = torch.zeros(n, dtype=torch.bool, device=dev)
+    for t in range(max_steps):
+        s = td.get(keys.OBS)
+        for b in torch.nonzero(need & ~done).reshape(-1).tolist():
+            plan = plans[b]
+            w = planner.select_waypoint(s[b], plan) if planner.closed_loop else plan.waypoints[min(idx[b], len(plan.waypoints) - 1)]
+            target[b] = sub.to_layer_goal(m, w)
+        td.set(keys.IS_INIT, td.get(keys.IS_INIT) | need.reshape(td.get(keys.IS_INIT).shape))
+        td.set(keys.DESIRED_GOAL, target.clone())
+        td = env.step(policy(td))
+        s2 = td.get((keys.NEXT, keys.OBS))
+        live = ~done
+        out.path_length += torch.where(live, (sp.f_state_to_goal(s2) - sp.f_state_to_goal(s)).norm(dim=-1), 0.0).cpu()
+        term = td.get((keys.NEXT, keys.TERMINATED)).reshape(n) & live
+        out.success |= term.cpu()
+        out.steps = torch.where(term.cpu(), t + 1, out.steps)
+        done |= td.get((keys.NEXT, keys.DONE)).reshape(n)
+        if bool(done.all()):
+            break
+        spent += 1
+        hit = reached(sub.achieved(m, s2), target, sub.goal_threshold(m))
+        missed = ~hit & (spent >= per_wp)
+        advance = (hit | missed) & ~done
+        for b in torch.nonzero(advance).reshape(-1).tolist():
+            if bool(missed[b]) and replan and int(out.replans[b]) < max_replans:
+                plans[b] = planner.solve(s2[b], goals[b], budget=budget, rng=rng)
+                if plans[b].layer != m:
+                    raise ValueError("a re-plan must be executed by the same layer as the first plan")
+                idx[b] = 0
+                out.replans[b] += 1
+                st = plans[b].stats
+                out.plan_time[b] += st.wall_time
+                out.q_evals[b] += st.q_evals
+                out.pi_evals[b] += st.pi_evals
+            else:
+                idx[b] += 1
+        spent = torch.where(advance, 0, spent)
+        need = advance
+        td = step_mdp(td)
+    return out

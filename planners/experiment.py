@@ -1,0 +1,154 @@
+"""From a composed ``conf/evaluate.yaml`` config to a planner evaluation (what ``evaluate.py`` calls)."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
+from envs.grid_maze import is_free, room_labels
+from envs.oracle import OracleAgent
+from hac.checkpoint import load_checkpoint
+from hac.evaluation import make_test_pairs
+from hac.factory import episode_limit, make_agent, make_env, with_policy_state
+from hac.policy import HierarchicalPolicy
+from planners import PLANNERS
+from planners.base import Budget, Planner, PlanningContext
+from planners.evaluation import cross_room_pairs, summarize
+from planners.executor import execute
+
+
+class EvalConfigError(ValueError):
+    pass
+
+
+def make_planner(p: DictConfig) -> Planner:
+    if p.name not in PLANNERS:
+        raise EvalConfigError(f"planner={p.name!r} is unknown: pick one of {sorted(PLANNERS)}")
+    kwargs = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in p.items() if k != "name"}
+    return PLANNERS[p.name](**kwargs)
+
+
+def _checkpoint_path(ref: str, tracking_uri: str | None, out_dir: Path) -> Path:
+    if Path(ref).is_file():
+        return Path(ref)
+    if any(sep in ref for sep in ("/", "\\")) or ref.endswith(".pt"):
+        raise FileNotFoundError(f"checkpoint={ref!r}: no such checkpoint file")
+    try:
+        return download_run_checkpoint(ref, tempfile.mkdtemp(dir=out_dir), tracking_uri, name="checkpoints/best.pt")
+    except Exception:  # noqa: BLE001 - an old run may only have last.pt
+        return download_run_checkpoint(ref, tempfile.mkdtemp(dir=out_dir), tracking_uri)
+
+
+def load_agent(cfg: DictConfig, out_dir: Path):
+    """The agent and the config of its env: the oracle (``agent=oracle``) or a trained checkpoint
+    (whose own saved config gives env, layers and agent)."""
+    if cfg.agent.get("oracle", False):
+        if cfg.checkpoint is not None:
+            raise EvalConfigError("agent=oracle needs no checkpoint: drop checkpoint=... or pick a trained agent")
+        if int(cfg.layers) < 1:
+            raise EvalConfigError(f"layers must be >= 1, got {cfg.layers}")
+        run_cfg = OmegaConf.create({"env": OmegaConf.to_container(cfg.env), "agent": {"H": cfg.agent.H},
+                                    "layers": cfg.layers, "device": cfg.device})
+        env = make_env(run_cfg, 1, cfg.seed)
+        a = cfg.agent
+        agent = OracleAgent(env, int(cfg.layers), int(a.H), a.corner_margin, a.reach_fraction, a.buffer_states, cfg.seed)
+        return agent, run_cfg, "oracle"
+    if cfg.checkpoint is None:
+        raise EvalConfigError("give checkpoint=<file or MLflow run id> of a trained agent, or evaluate agent=oracle")
+    uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
+    path = _checkpoint_path(str(cfg.checkpoint), uri, out_dir)
+    state = load_checkpoint(path, map_location=cfg.device)
+    run_cfg = OmegaConf.create(state["config"])
+    run_cfg.device = cfg.device
+    env = make_env(run_cfg, 1, cfg.seed)
+    agent = make_agent(run_cfg, env.spaces, int(run_cfg.seed))
+    agent.load_state_dict(state["agent"])
+    for layer, buf in zip(agent.layers, state.get("buffers", [])):
+        layer.buffer.load_state_dict(buf)
+    agent.eval()
+    return agent, run_cfg, str(cfg.checkpoint)
+
+
+def query_pairs(cfg: DictConfig, run_cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
+    if cfg.pairs == "uniform":
+        return make_test_pairs(env.sample_free, cfg.episodes, cfg.pair_seed)
+    if cfg.pairs == "cross_room":
+        labels = room_labels(list(run_cfg.env.map), int(run_cfg.env.resize_factor))
+        return cross_room_pairs(env.sample_free, labels, cfg.episodes, cfg.pair_seed)
+    raise EvalConfigError(f"pairs={cfg.pairs!r} is unknown: pick cross_room or uniform")
+
+
+def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if int(cfg.episodes) < 1:
+        raise EvalConfigError(f"episodes must be >= 1, got {cfg.episodes}")
+    torch.set_num_threads(cfg.num_threads)
+    torch.manual_seed(cfg.seed)
+    agent, run_cfg, source = load_agent(cfg, out_dir)
+    planner = make_planner(cfg.planner)
+    budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
+    n = int(cfg.episodes)
+    max_steps = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
+    env = make_env(run_cfg, n, cfg.seed + 7)
+    env.max_steps = max_steps
+    starts, goals = query_pairs(cfg, run_cfg, env)
+    planner.setup(PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
+    tenv = with_policy_state(env, HierarchicalPolicy(agent))
+
+    t0 = time.perf_counter()
+    ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
+                 max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
+                 max_replans=cfg.execute.max_replans)
+    geo = env.geodesic(starts.cpu(), goals.cpu())
+    summary = summarize(ex, geo, list(cfg.buckets))
+    summary["wall_time_s"] = time.perf_counter() - t0
+    report = {
+        "planner": cfg.planner.name, "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
+        "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
+        "summary": summary,
+        "episodes": {
+            "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
+            "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
+            "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
+            "waypoints": [p.waypoints.tolist() for p in ex.plans],
+        },
+    }
+    path = Path(cfg.out) if cfg.out else out_dir / "evaluation.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    tmp.replace(path)
+    _track(cfg, report, path)
+    return report
+
+
+def _track(cfg: DictConfig, report: dict, path: Path) -> None:
+    if cfg.logger.backend != "mlflow":
+        NullTracker().close()
+        return
+    s = report["summary"]
+    params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
+              "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
+              "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": report["agent"]}
+    tracker = MlflowTracker(
+        experiment=cfg.logger.experiment or f"evaluate_{report['env']}", params=params, tracking_uri=cfg.logger.tracking_uri,
+        run_name=cfg.logger.run_name or cfg.planner.name,
+        tags={"planner": cfg.planner.name, "checkpoint": report["agent"], "env": report["env"], "pairs": cfg.pairs},
+    )
+    try:
+        tracker.log_metrics({k: v for k, v in s.items() if isinstance(v, int | float)}, step=0)
+        for j, b in enumerate(s["success_by_distance"]):
+            if b["success_rate"] is not None:
+                tracker.log_metrics({"success_by_distance": b["success_rate"]}, step=j)
+        tracker.log_artifact(path)
+    except BaseException:
+        tracker.close("FAILED")
+        raise
+    tracker.close()

@@ -1,0 +1,159 @@
+"""A roadmap from the replay buffer, as "Search on the Replay Buffer" (Eysenbach et al. 2019) builds it.
+
+``n_nodes`` states are drawn from a layer's replay buffer; the distance between two of them is
+the number of the layer's actions to go, ``1 - Q_i(s_u, v_w, pi_i(s_u, v_w))`` (pessimistic: the
+largest over a critic ensemble; HAC's Q is 0 on the action that reaches, so the ``1`` makes every
+hop cost at least one action and a path of zero-cost hops impossible); an edge joins them when
+it is below ``max_dist``; all-pairs shortest paths come
+from scipy. The roadmap stays across queries until the buffer is written to again.
+
+A query connects the start and the goal to the roadmap with the same distance. During execution
+the waypoint is re-chosen in closed loop (``select_waypoint``): from the current state, the node
+``w`` in reach minimising ``d(s, w) + path(w, goal)``, or the goal itself once it is in reach.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from scipy.sparse.csgraph import shortest_path
+
+from envs.spaces import reached
+from hac import keys
+from planners.base import Budget, Planner, PlannerData, PlanResult, PlanStats, Status
+from planners.distance import LearnedDistance
+
+
+class BufferPRM(Planner):
+    name = "prm"
+    closed_loop = True
+
+    def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
+                 seed: int = 0):
+        super().__init__()
+        if n_nodes < 2:
+            raise ValueError(f"n_nodes must be >= 2, got {n_nodes}")
+        if max_dist <= 0:
+            raise ValueError(f"max_dist must be > 0 (in the layer's steps), got {max_dist}")
+        self.n_nodes, self.max_dist, self.layer, self.ensemble_reduce, self.seed = n_nodes, max_dist, layer, ensemble_reduce, seed
+        self._roadmap = None
+
+    def setup(self, context) -> BufferPRM:
+        super().setup(context)
+        if not 0 <= self.layer < context.agent.k:
+            raise ValueError(f"prm layer must be in [0, {context.agent.k - 1}], got {self.layer}")
+        if getattr(context.agent.layers[self.layer], "buffer", None) is None:
+            raise ValueError(f"layer {self.layer} has no replay buffer to build a roadmap from")
+        self.dist = LearnedDistance(context.agent, self.ensemble_reduce)
+        return self
+
+    def clear(self) -> None:
+        self._roadmap = None
+        self.clear_query()
+
+    @property
+    def _buffer(self):
+        return self.context.agent.layers[self.layer].buffer
+
+    def _targets(self, g: torch.Tensor) -> torch.Tensor:
+        """Goals in G as the layer's goals."""
+        return self.context.agent.to_layer_goal(self.layer, g)
+
+    def _build(self) -> None:
+        buf = self._buffer
+        version = (id(buf), buf.write_count)
+        if self._roadmap is not None and self._roadmap["version"] == version:
+            return
+        n_avail = len(buf)
+        if n_avail < 2:
+            raise ValueError(f"layer {self.layer}'s replay buffer holds {n_avail} transitions: train first (a roadmap needs >= 2)")
+        n = min(self.n_nodes, n_avail)
+        gen = torch.Generator().manual_seed(self.seed)
+        idx = torch.randperm(n_avail, generator=gen)[:n]
+        states = buf.storage[idx][keys.T_STATE].to(self.context.device)
+        sp = self.context.spaces
+        nodes = sp.f_state_to_goal(states)
+        D = self._steps(self.dist.pairwise(self.layer, states, self._targets(nodes)))
+        W = torch.where(D < self.max_dist, D, torch.zeros_like(D)).cpu().numpy().astype(np.float64)
+        np.fill_diagonal(W, 0.0)
+        sp_dist, pred = shortest_path(W, method="D", directed=True, return_predecessors=True)
+        self._roadmap = {
+            "version": version, "states": states, "nodes": nodes,
+            "edges": torch.nonzero(torch.as_tensor(W) > 0),
+            "sp": torch.as_tensor(sp_dist, dtype=torch.float32, device=self.context.device),
+            "pred": pred,
+        }
+
+    def planner_data(self) -> PlannerData:
+        if self._roadmap is None:
+            return super().planner_data()
+        return PlannerData(self._roadmap["nodes"].clone(), self._roadmap["edges"].clone())
+
+    def _steps(self, d: torch.Tensor) -> torch.Tensor:
+        """-Q -> actions to go (the reaching action included)."""
+        return d + 1.0
+
+    def _masked(self, d: torch.Tensor) -> torch.Tensor:
+        return torch.where(d < self.max_dist, d, torch.full_like(d, float("inf")))
+
+    def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
+        start, goal = self._check_query(start, goal)
+        t0 = time.perf_counter()
+        self.dist.reset_stats()
+        self._build()
+        rm = self._roadmap
+        L = self.layer
+        d_start = self._masked(self._steps(self.dist.from_one(L, start, self._targets(rm["nodes"]))))  # start -> node
+        d_goal = self._masked(self._steps(self.dist.to_many(L, rm["states"], self._targets(goal))))  # node -> goal
+        direct = float(self._steps(self.dist(L, start.unsqueeze(0), self._targets(goal).unsqueeze(0)))[0])
+        to_goal = (rm["sp"] + d_goal.unsqueeze(0)).amin(-1)  # (N,): node ~> goal through the roadmap
+        total = d_start + to_goal
+        first = int(torch.argmin(total))
+        query = {"goal": goal, "to_goal": to_goal}
+        stats = self.dist.stats
+        stats.nodes = rm["nodes"].shape[0]
+        if direct < self.max_dist and direct <= float(total[first]):
+            status, waypoints, cost = Status.EXACT, goal.unsqueeze(0), direct
+        elif bool(torch.isfinite(total[first])):
+            last = int(torch.argmin(rm["sp"][first] + d_goal))
+            path = self._path(first, last)
+            status, waypoints, cost = Status.EXACT, torch.cat([rm["nodes"][path], goal.unsqueeze(0)]), float(total[first])
+        elif bool(torch.isfinite(d_start).any()):
+            # the goal is not connected: go to the connected node the layer deems closest to it
+            reach = torch.isfinite(rm["sp"][int(torch.argmin(d_start))])
+            d_g = self.dist.to_many(L, rm["states"], self._targets(goal))
+            last = int(torch.argmin(torch.where(reach, d_g, torch.full_like(d_g, float("inf")))))
+            path = self._path(int(torch.argmin(d_start)), last)
+            status, waypoints, cost = Status.APPROXIMATE, torch.cat([rm["nodes"][path], goal.unsqueeze(0)]), float("inf")
+        else:
+            status, waypoints, cost = Status.FAILED, goal.unsqueeze(0), float("inf")
+        stats.wall_time = time.perf_counter() - t0
+        return PlanResult(status, waypoints, L, cost, stats, query)
+
+    def _path(self, first: int, last: int) -> list[int]:
+        pred, out, j = self._roadmap["pred"], [last], last
+        while j != first:
+            j = int(pred[first, j])
+            if j < 0:
+                raise RuntimeError("roadmap path broken")
+            out.append(j)
+        return out[::-1]
+
+    def select_waypoint(self, state: torch.Tensor, plan: PlanResult) -> torch.Tensor:
+        """Closed-loop choice from ``state``: the goal if in reach, else the node in reach that
+        minimises ``d(state, w) + path(w, goal)``; the next planned waypoint if none is in reach."""
+        rm, L, goal = self._roadmap, self.layer, plan.query["goal"]
+        d_goal = float(self._steps(self.dist(L, state.unsqueeze(0), self._targets(goal).unsqueeze(0)))[0])
+        if d_goal < self.max_dist:
+            return goal
+        agent, targets = self.context.agent, self._targets(rm["nodes"])
+        d = self._masked(self._steps(self.dist.from_one(L, state, targets)))
+        here = reached(agent.achieved(L, state).unsqueeze(0), targets, agent.goal_threshold(L))
+        d = torch.where(here, torch.full_like(d, float("inf")), d)  # passed already: never pick where we stand
+        total = d + plan.query["to_goal"]
+        j = int(torch.argmin(total))
+        if not bool(torch.isfinite(total[j])):
+            return plan.waypoints[0]
+        return rm["nodes"][j]

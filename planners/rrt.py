@@ -1,0 +1,245 @@
+"""HAC-RRT: the trained hierarchy as a rapidly-exploring random tree (paper section V, Algorithms 1-4).
+
+- Algorithm 1: the tree starts at ``f_{S->G}(s0)``; ``Expand(k-1, g)`` runs until the goal is in
+  the tree or the budget is spent.
+- Algorithm 2 (``_expand``): for N steps layer i picks a goal (``_select_goal``), the node nearest
+  it by its own Q (Algorithm 3, ``LearnedDistance.nearest``: one batched pass over all nodes), and
+  a subgoal from its policy (Algorithm 4, ``_propose``); the subgoal passes the collision check
+  ``-Q_{i-1}(s, v) < threshold_{i-1}`` and goes down to layer i-1, until layer 1, whose
+  interpolated subgoal joins the tree.
+- Algorithm 4: layer 1's subgoal is moved to ``interp_dist`` from the node (in goal space), and
+  layer 0's threshold is scaled by the same fraction.
+
+Options for the paper's own diagnosis (section VII, noisy and long plans), off by default:
+``smooth`` (shortcut the found path with the reachability check of ``smooth_layer``) and
+``rewire`` (RRT*-style: each new node takes the cheapest reachable parent, and re-parents the
+nodes it can reach more cheaply). ``interp_retries`` (ours): when layer 0 rejects layer 1's
+interpolated subgoal, try again at half the distance along the same line, up to that many times.
+The straight line from a node to a subgoal around a wall corner cuts the corner, and the
+deterministic nearest-node choice then proposes the same rejected sample over and over.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from envs.spaces import reached
+from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, PlanStats, Status
+from planners.distance import LearnedDistance
+from planners.tree import Tree
+
+
+class HACRRT(Planner):
+    name = "rrt"
+
+    def __init__(self, goal_bias: float = 0.5, random_goal_prob: float = 0.1, thresholds: list[float] | float | None = None,
+                 interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
+                 smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0):
+        super().__init__()
+        for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {p}")
+        if interp_dist <= 0:
+            raise ValueError(f"interp_dist must be > 0, got {interp_dist}")
+        if n_steps < 1:
+            raise ValueError(f"n_steps (N, steps per layer) must be >= 1, got {n_steps}")
+        if max_nodes < 2:
+            raise ValueError(f"max_nodes must be >= 2, got {max_nodes}")
+        self.goal_bias, self.random_goal_prob = goal_bias, random_goal_prob
+        self._thresholds_arg = thresholds
+        self.interp_dist, self.n_steps, self.max_nodes = interp_dist, n_steps, max_nodes
+        self.smooth, self.smooth_layer, self.rewire = smooth, smooth_layer, rewire
+        if interp_retries < 0:
+            raise ValueError(f"interp_retries must be >= 0, got {interp_retries}")
+        self.ensemble_reduce, self.interp_retries = ensemble_reduce, interp_retries
+        self.tree: Tree | None = None
+
+    def setup(self, context) -> HACRRT:
+        super().setup(context)
+        agent = context.agent
+        if agent.k < 2:
+            raise ValueError("rrt needs a hierarchy of layers >= 2 (layer 1 proposes the samples, layer 0 checks them)")
+        t = self._thresholds_arg
+        if t is None:
+            t = [agent.H - 0.5] * (agent.k - 1)
+        elif isinstance(t, int | float):
+            t = [float(t)] * (agent.k - 1)
+        t = [float(x) for x in t]
+        if len(t) != agent.k - 1:
+            raise ValueError(f"thresholds needs one value per layer 0..k-2 ({agent.k - 1} values), got {len(t)}")
+        if any(x <= 0 for x in t):
+            raise ValueError(f"thresholds must be > 0 (they bound -Q, in steps), got {t}")
+        if not 0 <= self.smooth_layer <= agent.k - 2:
+            raise ValueError(f"smooth_layer must be in [0, {agent.k - 2}], got {self.smooth_layer}")
+        self.thresholds = t
+        self.dist = LearnedDistance(agent, self.ensemble_reduce)
+        return self
+
+    def clear_query(self) -> None:
+        self.tree = None
+
+    def planner_data(self) -> PlannerData:
+        if self.tree is None:
+            return super().planner_data()
+        return PlannerData(self.tree.nodes.clone(), self.tree.edges())
+
+    # Algorithm 1 ----------------------------------------------------------------------------
+    def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
+        start, goal = self._check_query(start, goal)
+        t0 = time.perf_counter()
+        agent, sp = self.context.agent, self.context.spaces
+        self.dist.reset_stats()
+        self.clear_query()
+        self.tree = Tree(sp.goal.dim, sp.state.dim, self.context.device)
+        root = sp.f_state_to_goal(start)
+        self.tree.add(root, start, -1, 0.0)
+        self._goal, self._rng, self._clock = goal, rng, BudgetClock(budget)
+        self._goal_dist = torch.zeros(0, device=self.context.device)  # cache: top layer's distance to the query goal
+        self._found = -1
+        if bool(reached(root, goal, sp.goal_threshold)):
+            self._found = 0
+        while self._found < 0 and not self._stop():
+            self._expand(agent.k - 1, goal)
+        stats = self.dist.stats
+        stats.iterations, stats.nodes = self._clock.iterations, len(self.tree)
+        if self._found >= 0:
+            status, end = Status.EXACT, self._found
+        else:
+            end = int(torch.argmin(self._top_distances()))
+            status = Status.APPROXIMATE if end > 0 else Status.FAILED
+        path = self.tree.path_to(end)
+        points = torch.cat([self.tree.nodes[path], goal.unsqueeze(0)])  # root .. end, then the goal
+        layer = 0
+        if self.smooth:
+            points = self._shortcut(points)
+            layer = self.smooth_layer
+        cost = float(self.tree.costs()[end]) if status is not Status.FAILED else float("inf")
+        stats.wall_time = time.perf_counter() - t0
+        return PlanResult(status, points[1:], layer, cost, stats)
+
+    def _stop(self) -> bool:
+        return self._found >= 0 or len(self.tree) >= self.max_nodes or self._clock.exhausted()
+
+    # Algorithm 2 ----------------------------------------------------------------------------
+    def _expand(self, i: int, g: torch.Tensor) -> None:
+        sp = self.context.spaces
+        for _ in range(self.n_steps):
+            if self._stop():
+                return
+            self._clock.tick()
+            g_star = self._select_goal(i, g)
+            j, s = self._nearest(i, g_star)
+            v, frac = self._propose(i, s, g_star)
+            retries = self.interp_retries if i == 1 else 0
+            for attempt in range(retries + 1):
+                if attempt:  # rejected: try half as far along the same line
+                    here = sp.f_state_to_subgoal(s)
+                    v, frac = here + (v - here) * 0.5, frac * 0.5
+                thr = self.thresholds[i - 1] * frac
+                d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
+                if d >= thr:  # the collision check
+                    continue
+                if i > 1:
+                    self._expand(i - 1, v)
+                elif frac * float(self._gap) > 1e-6:  # (a node already on the subgoal adds nothing)
+                    self._add(sp.f_subgoal_to_goal(v), j, d)
+                break
+
+    def _select_goal(self, i: int, g: torch.Tensor) -> torch.Tensor:
+        """The top layer pursues the query goal with probability ``goal_bias``; a lower layer its
+        given subgoal with probability ``1 - random_goal_prob``; otherwise a uniform random goal in
+        the layer's goal space (G at the top, V below)."""
+        top = i == self.context.agent.k - 1
+        keep = self.goal_bias if top else 1.0 - self.random_goal_prob
+        if float(torch.rand((), generator=self._rng)) < keep:
+            return g
+        box = self.context.spaces.goal if top else self.context.spaces.subgoal
+        u = torch.rand(box.dim, generator=self._rng).to(box.low.device)
+        return box.low + u * (box.high - box.low)
+
+    # Algorithm 3 ----------------------------------------------------------------------------
+    def _top_distances(self) -> torch.Tensor:
+        """Top layer's distance from every node to the query goal, computed once per node."""
+        n, have = len(self.tree), self._goal_dist.shape[0]
+        if have < n:
+            new = self.dist.to_many(self.context.agent.k - 1, self.tree.states[have:n], self._goal)
+            self._goal_dist = torch.cat([self._goal_dist, new])
+        return self._goal_dist
+
+    def _nearest(self, i: int, g_star: torch.Tensor) -> tuple[int, torch.Tensor]:
+        if i == self.context.agent.k - 1 and g_star is self._goal:
+            d = self._top_distances()
+            j = int(torch.nonzero(d <= d.min() + 1e-4).max())  # ties: the newest node, as in LearnedDistance.nearest
+        else:
+            j, _ = self.dist.nearest(i, self.tree.states, g_star)
+        return j, self.tree.states[j]
+
+    # Algorithm 4 ----------------------------------------------------------------------------
+    def _propose(self, i: int, s: torch.Tensor, g_star: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """Layer i's subgoal from ``s`` toward ``g_star``; at layer 1 interpolated to at most
+        ``interp_dist`` (in goal space) from ``f_{S->V}(s)``. Returns the subgoal and the fraction
+        (1 above layer 1) that scales layer 0's threshold."""
+        sp = self.context.spaces
+        v = self.dist.pi(i, s.unsqueeze(0), g_star.unsqueeze(0))[0]
+        if i != 1:
+            return v, 1.0
+        here = sp.f_state_to_subgoal(s)
+        gap = float((sp.f_subgoal_to_goal(v) - sp.f_subgoal_to_goal(here)).norm())
+        frac = min(1.0, self.interp_dist / gap) if gap > 0 else 1.0
+        self._gap = gap
+        return here + (v - here) * frac, frac
+
+    # tree growth -----------------------------------------------------------------------------
+    def _add(self, node: torch.Tensor, parent: int, edge_cost: float) -> None:
+        sp = self.context.spaces
+        if bool(((self.tree.nodes - node).abs().amax(-1) < 1e-4).any()):
+            return  # already in the tree
+        state = sp.f_goal_to_state(node)
+        if self.rewire:
+            parent, edge_cost = self._best_parent(state, node, parent, edge_cost)
+        j = self.tree.add(node, state, parent, edge_cost)
+        if self.rewire:
+            self._rewire(j)
+        if bool(reached(node, self._goal, sp.goal_threshold)):
+            self._found = j
+
+    def _best_parent(self, state, node, parent, edge_cost) -> tuple[int, float]:
+        """RRT*: among the nodes that reach ``node`` (layer 0's unscaled check), the cheapest parent."""
+        v = self.context.spaces.f_goal_to_subgoal(node)
+        d = self.dist.to_many(0, self.tree.states, v)
+        total = torch.where(d < self.thresholds[0], self.tree.costs() + d, torch.full_like(d, float("inf")))
+        best = int(torch.argmin(total))
+        if bool(torch.isfinite(total[best])):
+            return best, float(d[best])
+        return parent, edge_cost
+
+    def _rewire(self, j: int) -> None:
+        """RRT*: nodes that the new node ``j`` reaches more cheaply than their current path take ``j`` as parent."""
+        sp, tree = self.context.spaces, self.tree
+        goals = sp.f_goal_to_subgoal(tree.nodes)
+        d = self.dist.from_one(0, tree.states[j], goals)
+        cost = tree.costs()
+        better = (d < self.thresholds[0]) & (cost[j] + d < cost - 1e-6)
+        better[j] = False
+        better[0] = False
+        for n in torch.nonzero(better).reshape(-1).tolist():
+            tree.set_parent(n, j, float(d[n]))
+
+    # smoothing -------------------------------------------------------------------------------
+    def _shortcut(self, points: torch.Tensor) -> torch.Tensor:
+        """Greedy shortcut: from each kept point jump to the farthest later point that
+        ``smooth_layer`` deems reachable (``-Q < threshold``); one batched check per kept point."""
+        sp, m = self.context.spaces, self.smooth_layer
+        thr = self.thresholds[m]
+        states = sp.f_goal_to_state(points)
+        goals = sp.f_goal_to_subgoal(points)
+        keep, i, last = [0], 0, points.shape[0] - 1
+        while i < last:
+            later = goals[i + 1 :]
+            d = self.dist.from_one(m, states[i], later)
+            ok = torch.nonzero(d < thr).reshape(-1)
+            i = i + 1 + (int(ok.max()) if len(ok) else 0)
+            keep.append(i)
+        return points[keep]

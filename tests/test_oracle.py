@@ -1,0 +1,65 @@
+"""The oracle agent: its policies follow the shortest path and its Q counts the layer's actions."""
+
+import torch
+
+from envs.four_rooms import PointMazeEnv
+from envs.geodesic import GeodesicDistance
+from envs.grid_maze import is_free, move
+from envs.oracle import OracleAgent
+
+
+def _oracle(k=3, H=5, rf=1):
+    env = PointMazeEnv(resize_factor=rf, num_envs=1, seed=0)
+    return env, OracleAgent(env, k, H, buffer_states=100)
+
+
+def test_corner_margin_moves_corners_into_free_space():
+    env, _ = _oracle()
+    exact, inflated = GeodesicDistance(env.walls), GeodesicDistance(env.walls, corner_margin=0.15)
+    assert not bool(is_free(env.walls, exact.corners).all())  # exact corners touch a wall cell
+    assert bool(is_free(env.walls, inflated.corners).all())
+    p, q = torch.tensor([[1.5, 1.5]]), torch.tensor([[9.5, 9.5]])
+    assert exact(p, q) <= inflated(p, q) <= exact(p, q) + 4 * 0.15 * 2**0.5
+
+
+def test_layer0_policy_walks_the_geodesic_to_the_goal():
+    env, agent = _oracle()
+    s, g = torch.tensor([[1.5, 1.5], [9.5, 1.5]]), torch.tensor([[9.5, 9.5], [1.5, 9.5]])
+    d0 = env.geodesic(s, g)
+    for _ in range(40):
+        s = move(env.walls, s, agent.pi(0, s, agent.spaces.f_goal_to_subgoal(g)), 10)
+    assert bool(((s - g).abs() < 0.5).all()), s
+    assert bool((d0 > 12).all())  # really around walls: straight-line distance is 11.3
+
+
+def test_subgoal_lies_one_window_along_the_path_and_is_reachable():
+    env, agent = _oracle(H=5)
+    s, g = torch.tensor([[1.5, 1.5]]), torch.tensor([[9.5, 9.5]])
+    v = agent.pi(1, s, g)
+    assert bool(is_free(env.walls, v).all())
+    assert abs(float(agent.paths(s, v)) - 0.8 * 5) < 1e-3
+    # the remaining path through v is the whole path: v is on the shortest path
+    assert abs(float(agent.paths(s, v) + agent.paths(v, g) - agent.paths(s, g))) < 1e-3
+
+
+def test_q_counts_layer_actions_capped_at_H():
+    env, agent = _oracle(H=5)
+    s = torch.tensor([[1.5, 1.5]])
+    near = torch.tensor([[1.5, 2.3]])
+    assert float(agent.Q(0, s, near, agent.pi(0, s, near))) == 0.0  # one step reaches it
+    far = torch.tensor([[9.5, 9.5]])
+    assert float(agent.Q(0, s, far, agent.pi(0, s, far))) == -5.0  # capped at -H
+    # layer 1: a subgoal behind the wall, straight-line close, is beyond one window -> -H
+    behind = torch.tensor([[1.5, 6.5]])  # other side of the wall at column 5, door at row 2
+    assert float(agent.Q(1, s, behind, behind)) == -5.0
+    q = float(agent.Q(1, s, behind, agent.pi(1, s, behind)))
+    d = float(agent.paths(agent.pi(1, s, behind), behind))
+    assert abs(q + (1 + d / 5)) < 1e-4
+    # a wall point as goal is unreachable
+    assert float(agent.Q(1, s, torch.tensor([[0.5, 5.5]]), torch.tensor([[1.5, 3.0]]))) == -5.0
+
+
+def test_buffers_hold_free_states():
+    env, agent = _oracle()
+    st = agent.layers[0].buffer.storage[torch.arange(100)]["state"]
+    assert bool(is_free(env.walls, st).all())

@@ -1,0 +1,136 @@
+"""The planner contract, checked for every planner on the exact oracle agent (no training)."""
+
+import pytest
+import torch
+
+from envs.four_rooms import PointMazeEnv
+from envs.grid_maze import FOUR_ROOMS, is_free, room_labels
+from envs.oracle import OracleAgent
+from hac.factory import with_policy_state
+from hac.policy import HierarchicalPolicy
+from planners import PLANNERS
+from planners.base import Budget, PlanningContext, Status
+from planners.distance import LearnedDistance
+from planners.evaluation import cross_room_pairs
+from planners.executor import execute
+
+SETTINGS = {  # resize factor -> (H, planner kwargs)
+    1: (5, {"vanilla": {}, "rrt": {"interp_dist": 1.0, "interp_retries": 2}, "prm": {"n_nodes": 300, "max_dist": 4.0}}),
+    5: (7, {"vanilla": {}, "rrt": {"interp_dist": 3.0, "interp_retries": 2}, "prm": {"n_nodes": 300, "max_dist": 6.0}}),
+}
+_cache = {}
+
+
+def _world(rf):
+    if rf not in _cache:
+        H = SETTINGS[rf][0]
+        env = PointMazeEnv(resize_factor=rf, num_envs=1, seed=0)
+        agent = OracleAgent(env, 3, H, buffer_states=600, seed=1)
+        _cache[rf] = (env, agent, PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
+    return _cache[rf]
+
+
+def _planner(name, rf, **over):
+    env, agent, ctx = _world(rf)
+    return PLANNERS[name](**{**SETTINGS[rf][1][name], **over}).setup(ctx)
+
+
+def _pairs(rf, n, seed=3):
+    env, _, _ = _world(rf)
+    return cross_room_pairs(env.sample_free, room_labels(FOUR_ROOMS, rf), n, seed)
+
+
+BUDGET = Budget(max_time=None, max_iterations=3000)
+
+
+@pytest.mark.parametrize("rf", [1, 5])
+@pytest.mark.parametrize("name", ["vanilla", "rrt", "prm"])
+def test_cross_room_plan_is_free_reachable_and_executes(name, rf):
+    env, agent, _ = _world(rf)
+    planner = _planner(name, rf)
+    starts, goals = _pairs(rf, 2)
+    big = PointMazeEnv(resize_factor=rf, num_envs=len(starts), seed=0)
+    tenv = with_policy_state(big, HierarchicalPolicy(agent))
+    ex = execute(planner, agent, tenv, starts, goals, budget=BUDGET, rng=torch.Generator().manual_seed(0),
+                 max_steps=agent.H**3)
+    assert bool(ex.success.all()), ex.status
+    geo = env.geodesic(starts, goals)
+    assert bool((ex.path_length >= geo * 0.9 - 1.0).all())  # the walked path really went around walls
+    dist = LearnedDistance(agent)
+    for s, g, plan in zip(starts, goals, ex.plans):
+        assert plan.status is Status.EXACT
+        w = plan.waypoints
+        assert torch.equal(w[-1], g)
+        assert bool(is_free(env.walls, w).all())
+        # consecutive waypoints (from the start) are within one window of the executing layer
+        pts = torch.cat([s.unsqueeze(0), w])
+        m = plan.layer
+        d = dist(m, agent.spaces.f_goal_to_state(pts[:-1]), agent.to_layer_goal(m, pts[1:]))
+        assert bool((d < agent.H).all()), d
+
+
+@pytest.mark.parametrize("name", ["vanilla", "rrt", "prm"])
+def test_bad_goals_are_rejected_with_a_clear_error(name):
+    planner = _planner(name, 1)
+    s = torch.tensor([1.5, 1.5])
+    with pytest.raises(ValueError, match="not in free space"):
+        planner.solve(s, torch.tensor([0.5, 5.5]), budget=BUDGET, rng=torch.Generator())  # a wall cell
+    with pytest.raises(ValueError, match="outside the goal space"):
+        planner.solve(s, torch.tensor([20.0, 1.0]), budget=BUDGET, rng=torch.Generator())
+    with pytest.raises(ValueError, match="not in free space"):
+        planner.solve(torch.tensor([0.5, 5.5]), torch.tensor([1.5, 1.5]), budget=BUDGET, rng=torch.Generator())
+
+
+def test_solve_before_setup_says_so():
+    with pytest.raises(RuntimeError, match="setup"):
+        PLANNERS["rrt"]().solve(torch.zeros(2), torch.ones(2), budget=BUDGET, rng=torch.Generator())
+
+
+def test_clear_query_drops_the_tree_but_keeps_the_roadmap():
+    starts, goals = _pairs(1, 1)
+    rrt, prm = _planner("rrt", 1), _planner("prm", 1, n_nodes=150)
+    for p in (rrt, prm):
+        p.solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(0))
+    assert len(rrt.planner_data().nodes) > 1 and len(rrt.planner_data().edges) == len(rrt.planner_data().nodes) - 1
+    roadmap = prm.planner_data()
+    assert len(roadmap.nodes) == 150 and len(roadmap.edges) > 150
+    rrt.clear_query()
+    prm.clear_query()
+    assert len(rrt.planner_data().nodes) == 0
+    assert torch.equal(prm.planner_data().nodes, roadmap.nodes)
+    prm.solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator())
+    assert prm.dist.stats.q_evals == 2 * 150 + 1  # reused: only the start / goal connections were scored
+    prm.clear()
+    assert len(prm.planner_data().nodes) == 0
+
+
+def test_roadmap_is_rebuilt_when_the_buffer_changes():
+    prm = _planner("prm", 1, n_nodes=100)
+    starts, goals = _pairs(1, 1)
+    prm.solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator())
+    built = prm._roadmap
+    prm.solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator())
+    assert prm._roadmap is built
+    buf = prm.context.agent.layers[0].buffer
+    buf.extend(buf.storage[torch.arange(10)])
+    prm.solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator())
+    assert prm._roadmap is not built
+
+
+def test_same_seed_same_plan():
+    starts, goals = _pairs(1, 1)
+    a = _planner("rrt", 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
+    b = _planner("rrt", 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
+    assert torch.equal(a.waypoints, b.waypoints)
+
+
+def test_budgets_are_respected():
+    starts, goals = _pairs(1, 1)
+    rrt = _planner("rrt", 1, goal_bias=0.0, random_goal_prob=1.0)  # wanders: never done by luck in 7 steps
+    plan = rrt.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=7), rng=torch.Generator())
+    assert plan.stats.iterations == 7
+    assert plan.status is not Status.EXACT
+    plan = rrt.solve(starts[0], goals[0], budget=Budget(max_time=0.05), rng=torch.Generator())
+    assert plan.stats.wall_time < 5.0  # stopped by the clock, not by luck (it would wander forever)
+    with pytest.raises(ValueError, match="max_time or max_iterations"):
+        Budget(max_time=None, max_iterations=None)
