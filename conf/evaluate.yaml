@@ -29,6 +29,9 @@ buckets: [0, 5, 10, 20, 40, 80]   # geodesic start-goal distance bucket edges, f
 out: null             # JSON path; null: <run dir>/evaluation.json
 
 hydra:
+  callbacks:
+    compare:   # after -m: comparison.md + success_by_distance.png in the sweep dir (and MLflow)
+      _target_: analysis.compare.CompareCallback
   job:
     chdir: false
   run:

@@ -22,7 +22,7 @@ from scipy.sparse.csgraph import shortest_path
 
 from envs.spaces import reached
 from hac import keys
-from planners.base import Budget, Planner, PlannerData, PlanResult, PlanStats, Status
+from planners.base import Budget, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
 
 

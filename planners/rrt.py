@@ -26,7 +26,7 @@ import time
 import torch
 
 from envs.spaces import reached
-from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, PlanStats, Status
+from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
 from planners.tree import Tree
 
@@ -107,7 +107,7 @@ class HACRRT(Planner):
         if self._found >= 0:
             status, end = Status.EXACT, self._found
         else:
-            end = int(torch.argmin(self._top_distances()))
+            end, _ = self.dist.nearest(agent.k - 1, self.tree.states, goal)  # flat-Q ties told apart by the layers below
             status = Status.APPROXIMATE if end > 0 else Status.FAILED
         path = self.tree.path_to(end)
         points = torch.cat([self.tree.nodes[path], goal.unsqueeze(0)])  # root .. end, then the goal

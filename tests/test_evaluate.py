@@ -1,0 +1,98 @@
+"""evaluate.py end to end: configs compose, reports and MLflow runs hold what the comparison needs."""
+
+import json
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from analysis.compare import load_reports, plot_success_by_distance, table
+from hac.experiment import train_from_config
+from planners.experiment import EvalConfigError, evaluate_from_config
+
+SMALL = {"prm": ["planner.n_nodes=120", "planner.max_dist=4.0"], "rrt": ["budget.max_time=null", "budget.max_iterations=2000"],
+         "vanilla": []}
+
+
+def _cfg(conf_dir, *overrides):
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        return compose("evaluate", overrides=["logger=none", "episodes=3", *overrides])
+
+
+@pytest.fixture(scope="module")
+def oracle_reports(tmp_path_factory):
+    from pathlib import Path
+
+    conf_dir = str(Path(__file__).resolve().parents[1] / "conf")
+    out = tmp_path_factory.mktemp("eval")
+    reports = {}
+    for name in ("vanilla", "rrt", "prm"):
+        cfg = _cfg(conf_dir, "agent=oracle", f"planner={name}", *SMALL[name])
+        reports[name] = evaluate_from_config(cfg, out / name)
+    return out, reports
+
+
+def test_every_planner_evaluates_the_same_pairs_with_the_oracle(oracle_reports):
+    out, reports = oracle_reports
+    starts = {name: r["episodes"]["start"] for name, r in reports.items()}
+    assert starts["vanilla"] == starts["rrt"] == starts["prm"]
+    for name, r in reports.items():
+        s = r["summary"]
+        assert s["success_rate"] == 1.0, name
+        assert s["episodes"] == 3 and len(r["episodes"]["waypoints"]) == 3
+        assert 0.8 < s["path_length_ratio_median"] < 2.0
+        assert sum(b["episodes"] for b in s["success_by_distance"]) == 3
+        saved = json.loads((out / name / "evaluation.json").read_text())
+        assert saved["summary"]["success_rate"] == 1.0
+    assert reports["vanilla"]["summary"]["q_evals_per_plan"] == 0
+    assert reports["rrt"]["summary"]["q_evals_per_plan"] > 0
+
+
+def test_comparison_table_and_plot(oracle_reports, tmp_path):
+    out, _ = oracle_reports
+    reports = load_reports([out])
+    md = table(reports)
+    assert md.count("\n") == 2 + 3
+    assert "| rrt | oracle | 3 | 1.00" in md
+    png = plot_success_by_distance(reports, tmp_path / "s.png")
+    assert png.stat().st_size > 1000
+
+
+def test_mlflow_run_per_planner(conf_dir, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'm.db'}"
+    cfg = _cfg(conf_dir, "agent=oracle", "planner=vanilla", "logger=mlflow", f"logger.tracking_uri={uri}")
+    evaluate_from_config(cfg, tmp_path / "run")
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("evaluate_four_rooms")
+    (run,) = client.search_runs([exp.experiment_id])
+    assert run.info.status == "FINISHED"
+    assert run.data.tags["planner"] == "vanilla" and run.data.tags["checkpoint"] == "oracle"
+    assert run.data.metrics["success_rate"] == 1.0
+    assert [a.path for a in client.list_artifacts(run.info.run_id)] == ["evaluation.json"]
+
+
+def test_trained_checkpoint_evaluates(conf_dir, tmp_path):
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        tcfg = compose("train", overrides=["debug=ci", "env=two_rooms", "layers=2", "train.save_buffers=true"])
+    res = train_from_config(tcfg, tmp_path / "train")
+    ckpt = str(res.last_checkpoint)
+    for name in ("vanilla", "rrt", "prm"):
+        cfg = _cfg(conf_dir, f"checkpoint={ckpt}", f"planner={name}", "pairs=uniform", "budget.max_time=0.2",
+                   *(SMALL[name] if name == "prm" else []))
+        r = evaluate_from_config(cfg, tmp_path / name)
+        assert r["agent"] == ckpt and r["layers"] == 2 and r["env"] == "point_maze"
+        assert 0.0 <= r["summary"]["success_rate"] <= 1.0
+
+
+def test_bad_evaluation_configs_say_what_to_change(conf_dir, tmp_path):
+    with pytest.raises(EvalConfigError, match="give checkpoint="):
+        evaluate_from_config(_cfg(conf_dir), tmp_path)
+    with pytest.raises(EvalConfigError, match="needs no checkpoint"):
+        evaluate_from_config(_cfg(conf_dir, "agent=oracle", "checkpoint=x.pt"), tmp_path)
+    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
+        evaluate_from_config(_cfg(conf_dir, "checkpoint=missing/x.pt"), tmp_path)
+    with pytest.raises(EvalConfigError, match="pairs="):
+        evaluate_from_config(_cfg(conf_dir, "agent=oracle", "pairs=diagonal"), tmp_path)
+    with pytest.raises(EvalConfigError, match="episodes must be"):
+        evaluate_from_config(_cfg(conf_dir, "agent=oracle", "episodes=0"), tmp_path)

@@ -1,0 +1,145 @@
+"""HAC-RRT, step by step (paper Algorithms 1-4), on scripted agents whose answers are known."""
+
+import pytest
+import torch
+
+from envs.four_rooms import PointMazeEnv
+from planners.base import Budget, PlanningContext, Status
+from planners.distance import LearnedDistance
+from planners.rrt import HACRRT
+from planners.tree import Tree
+from tests.helpers import make_agent, plane_agent
+
+ENV = PointMazeEnv(num_envs=1, seed=0)
+BUDGET = Budget(max_time=None, max_iterations=2000)
+
+
+def _rrt(agent, **kw):
+    return HACRRT(**kw).setup(PlanningContext(agent))
+
+
+def _start(rrt, goal):
+    """Put the planner in the state ``solve`` starts from (for testing single steps)."""
+    rrt._goal, rrt._rng = goal, torch.Generator().manual_seed(0)
+    rrt.tree = Tree(2, 2, "cpu")
+    rrt._goal_dist = torch.zeros(0)
+
+
+def test_goal_bias_and_random_goal_probability():
+    agent = plane_agent(3, 5, ENV)
+    g = torch.tensor([9.5, 9.5])
+    for bias in (0.0, 0.3, 1.0):
+        rrt = _rrt(agent, goal_bias=bias, random_goal_prob=0.25)
+        _start(rrt, g)
+        top = [rrt._select_goal(2, g) for _ in range(2000)]
+        frac = sum(x is g for x in top) / 2000
+        assert abs(frac - bias) < 0.04
+        others = torch.stack([x for x in top if x is not g] or [g])
+        assert bool(((others >= 0) & (others <= 11)).all())  # uniform in G's bounds
+        low = [rrt._select_goal(1, g) for _ in range(2000)]
+        assert abs(sum(x is not g for x in low) / 2000 - 0.25) < 0.04
+
+
+def test_batched_nearest_node_matches_the_loop_of_algorithm_3():
+    torch.manual_seed(0)
+    agent = make_agent(3, 5)  # untrained networks: no ties
+    dist = LearnedDistance(agent)
+    states = ENV.sample_free(500, torch.Generator().manual_seed(1))
+    for i, goal in ((2, torch.tensor([9.5, 9.5])), (1, torch.tensor([3.0, 7.0])), (0, torch.tensor([1.0, 1.0]))):
+        best, d_best = None, float("inf")
+        for j in range(len(states)):  # Algorithm 3, one node at a time
+            s = states[j : j + 1]
+            with torch.no_grad():
+                d = -float(agent.Q(i, s, goal[None], agent.pi(i, s, goal[None]), reduce="min"))
+            if d < d_best:
+                best, d_best = j, d
+        j, _ = dist.nearest(i, states, goal, tie_tol=None)
+        assert j == best
+        j, d = dist.nearest(i, states, goal)  # with tie-breaking: one of the (near-)ties of the loop's answer
+        assert float(d[j]) <= d_best + 1e-4
+
+
+def test_nearest_breaks_flat_q_ties_with_the_layer_below():
+    agent = plane_agent(3, 5, ENV)
+    dist = LearnedDistance(agent)
+    goal = torch.tensor([5.0, 5.0])
+    states = torch.tensor([[5.0, 1.0], [5.0, 4.0], [5.0, 3.0]])  # all within one layer-2 action: Q_2 = 0
+    j, d = dist.nearest(2, states, goal)
+    assert torch.equal(d, torch.zeros(3))
+    assert j == 1  # layer 1 / layer 0 tell them apart: 1 away beats 2 and 4 away
+
+
+def test_layer1_interpolates_and_scales_layer0_threshold():
+    g = torch.tensor([8.0, 1.5])
+    s = torch.tensor([1.5, 1.5])
+    agent = plane_agent(2, 5, ENV, q0=lambda s, g, a: torch.full(s.shape[:-1], -1.0))  # layer 0: always 1 away
+    rrt = _rrt(agent, interp_dist=1.0, thresholds=3.0, goal_bias=1.0, random_goal_prob=0.0)
+    _start(rrt, g)
+    v, frac = rrt._propose(1, s, g)  # layer 1 proposes s + 5 toward g: interpolated to 1 away
+    assert torch.allclose(v, torch.tensor([2.5, 1.5]))
+    assert frac == pytest.approx(0.2)
+    # threshold 3 x 0.2 = 0.6 < 1: every sample is rejected, the tree never grows
+    plan = rrt.solve(s, g, budget=Budget(max_time=None, max_iterations=50), rng=torch.Generator())
+    assert plan.status is Status.FAILED and plan.stats.nodes == 1
+    # interpolating the whole way (fraction 1): threshold 3 > 1, samples are accepted
+    plan = _rrt(agent, interp_dist=10.0, thresholds=3.0).solve(s, g, budget=BUDGET, rng=torch.Generator())
+    assert plan.status is Status.EXACT
+
+
+def test_reachability_check_is_the_collision_check():
+    """Layer 0's critic forbids column > 6 (a wall only it knows): no node ever lands there."""
+
+    def q0(s, g, a):
+        return torch.where(g[..., 1] > 6.0, torch.full(g.shape[:-1], -5.0), torch.zeros(g.shape[:-1]))
+
+    agent = plane_agent(3, 5, ENV, q0=q0)
+    rrt = _rrt(agent, goal_bias=0.3, random_goal_prob=0.3)
+    plan = rrt.solve(torch.tensor([1.5, 1.5]), torch.tensor([1.5, 9.5]), budget=Budget(max_time=None, max_iterations=300),
+                     rng=torch.Generator().manual_seed(0))
+    nodes = rrt.planner_data().nodes
+    assert len(nodes) > 20
+    assert bool((nodes[:, 1] <= 6.0).all())
+    assert plan.status is Status.APPROXIMATE
+    # and without that wall it gets there
+    plan = _rrt(plane_agent(3, 5, ENV)).solve(torch.tensor([1.5, 1.5]), torch.tensor([1.5, 9.5]), budget=BUDGET,
+                                             rng=torch.Generator().manual_seed(0))
+    assert plan.status is Status.EXACT
+
+
+def test_smoothing_shortcuts_to_reachable_waypoints():
+    agent = plane_agent(3, 5, ENV)
+    s, g = torch.tensor([1.5, 1.5]), torch.tensor([9.5, 9.5])
+    raw = _rrt(agent, goal_bias=0.3).solve(s, g, budget=BUDGET, rng=torch.Generator().manual_seed(2))
+    smooth = _rrt(agent, goal_bias=0.3, smooth=True).solve(s, g, budget=BUDGET, rng=torch.Generator().manual_seed(2))
+    assert smooth.status is Status.EXACT and len(smooth.waypoints) < len(raw.waypoints)
+    pts = torch.cat([s[None], smooth.waypoints])
+    d = LearnedDistance(agent)(0, pts[:-1], pts[1:])
+    assert bool((d < 4.5).all())
+
+
+def test_tree_costs_match_a_loop_and_rewiring_keeps_a_consistent_tree():
+    t = Tree(2, 2, "cpu", capacity=2)
+    for j, (p, c) in enumerate([(-1, 0.0), (0, 1.0), (1, 2.0), (0, 0.5), (3, 4.0), (2, 1.5)]):
+        t.add(torch.tensor([float(j), 0.0]), torch.zeros(2), p, c)
+    assert torch.allclose(t.costs(), torch.tensor([0.0, 1.0, 3.0, 0.5, 4.5, 4.5]))
+    assert t.path_to(5) == [0, 1, 2, 5]
+    agent = plane_agent(3, 5, ENV)
+    rrt = _rrt(agent, goal_bias=0.2, rewire=True)
+    plan = rrt.solve(torch.tensor([1.5, 1.5]), torch.tensor([9.5, 9.5]), budget=BUDGET, rng=torch.Generator().manual_seed(0))
+    assert plan.status is Status.EXACT
+    tree = rrt.tree
+    costs = tree.costs()
+    for j in range(1, len(tree)):
+        tree.path_to(j)  # no cycles
+        assert costs[j] >= costs[tree.parent[j]] - 1e-5
+
+
+def test_bad_settings_say_what_to_change():
+    with pytest.raises(ValueError, match="goal_bias"):
+        HACRRT(goal_bias=1.5)
+    with pytest.raises(ValueError, match="interp_dist"):
+        HACRRT(interp_dist=0)
+    with pytest.raises(ValueError, match="layers >= 2"):
+        _rrt(plane_agent(1, 5, ENV))
+    with pytest.raises(ValueError, match="one value per layer"):
+        _rrt(plane_agent(3, 5, ENV), thresholds=[1.0])
