@@ -26,6 +26,7 @@ execute:
   replan: false       # re-plan from the current state when a waypoint is missed
   max_replans: 3
 buckets: [0, 5, 10, 20, 40, 80]   # geodesic start-goal distance bucket edges, for success by distance
+progress: true        # progress bar over the plans
 out: null             # JSON path; null: <run dir>/evaluation.json
 
 hydra:

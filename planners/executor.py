@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import torch
 from torchrl.envs.utils import step_mdp
+from tqdm.auto import tqdm
 
 from envs.spaces import reached
 from hac import keys
@@ -50,17 +51,19 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
 @torch.no_grad()
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
-            max_replans: int = 3) -> Execution:
+            max_replans: int = 3, progress: bool = False) -> Execution:
     """Plan and run one episode per (start, goal) pair.
 
     ``env``: a transformed env with the policy's state (``hac.factory.with_policy_state``) whose
     batch size is ``len(starts)`` and whose base env has ``queue_reset``. ``waypoint_steps``:
     primitive steps allowed per waypoint (default H^(layer+1), a full window of the executing layer).
+    ``progress``: a progress bar over the plans (planning is the slow part).
     """
     n, sp = starts.shape[0], agent.spaces
     dev = env.device
     starts, goals = starts.to(dev), goals.to(dev)
-    plans = [planner.solve(starts[b], goals[b], budget=budget, rng=rng) for b in range(n)]
+    plans = [planner.solve(starts[b], goals[b], budget=budget, rng=rng)
+             for b in tqdm(range(n), desc=f"planning ({planner.name})", unit="plan", disable=not progress, dynamic_ncols=True)]
     m = plans[0].layer
     if any(p.layer != m for p in plans):
         raise ValueError("all plans of one batch must be executed by the same layer")

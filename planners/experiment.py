@@ -105,7 +105,7 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
                  max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
-                 max_replans=cfg.execute.max_replans)
+                 max_replans=cfg.execute.max_replans, progress=cfg.progress)
     geo = env.geodesic(starts.cpu(), goals.cpu())
     summary = summarize(ex, geo, list(cfg.buckets))
     summary["wall_time_s"] = time.perf_counter() - t0

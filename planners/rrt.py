@@ -36,7 +36,8 @@ class HACRRT(Planner):
 
     def __init__(self, goal_bias: float = 0.5, random_goal_prob: float = 0.1, thresholds: list[float] | float | None = None,
                  interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
-                 smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0):
+                 smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
+                 tie_tol: float = 1e-4):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -53,7 +54,9 @@ class HACRRT(Planner):
         self.smooth, self.smooth_layer, self.rewire = smooth, smooth_layer, rewire
         if interp_retries < 0:
             raise ValueError(f"interp_retries must be >= 0, got {interp_retries}")
-        self.ensemble_reduce, self.interp_retries = ensemble_reduce, interp_retries
+        if tie_tol < 0:
+            raise ValueError(f"tie_tol must be >= 0, got {tie_tol}")
+        self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.tree: Tree | None = None
 
     def setup(self, context) -> HACRRT:
@@ -171,9 +174,12 @@ class HACRRT(Planner):
     def _nearest(self, i: int, g_star: torch.Tensor) -> tuple[int, torch.Tensor]:
         if i == self.context.agent.k - 1 and g_star is self._goal:
             d = self._top_distances()
-            j = int(torch.nonzero(d <= d.min() + 1e-4).max())  # ties: the newest node, as in LearnedDistance.nearest
+            if self.tie_tol > 1e-4:
+                j, _ = self.dist.nearest(i, self.tree.states, g_star, self.tie_tol)
+            else:
+                j = int(torch.nonzero(d <= d.min() + 1e-4).max())  # ties: the newest node, as in LearnedDistance.nearest
         else:
-            j, _ = self.dist.nearest(i, self.tree.states, g_star)
+            j, _ = self.dist.nearest(i, self.tree.states, g_star, self.tie_tol)
         return j, self.tree.states[j]
 
     # Algorithm 4 ----------------------------------------------------------------------------

@@ -15,7 +15,7 @@ SMALL = {"prm": ["planner.n_nodes=120", "planner.max_dist=4.0"], "rrt": ["budget
 
 def _cfg(conf_dir, *overrides):
     with initialize_config_dir(conf_dir, version_base="1.3"):
-        return compose("evaluate", overrides=["logger=none", "episodes=3", *overrides])
+        return compose("evaluate", overrides=["logger=none", "episodes=3", "progress=false", *overrides])
 
 
 @pytest.fixture(scope="module")

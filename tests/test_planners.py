@@ -134,3 +134,19 @@ def test_budgets_are_respected():
     assert plan.stats.wall_time < 5.0  # stopped by the clock, not by luck (it would wander forever)
     with pytest.raises(ValueError, match="max_time or max_iterations"):
         Budget(max_time=None, max_iterations=None)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["rrt", "prm"])
+def test_oracle_reaches_98_percent_of_cross_room_goals_on_the_55_maze(name):
+    """The acceptance figure (CI runs the 2-pair version above): >= 98% over 50 cross-room pairs,
+    walked paths within 1.3x the geodesic optimum (median; smoothing on for rrt)."""
+    env, agent, ctx = _world(5)
+    planner = _planner(name, 5, **({"smooth": True} if name == "rrt" else {"n_nodes": 1000}))
+    starts, goals = _pairs(5, 50, seed=2024)
+    big = PointMazeEnv(resize_factor=5, num_envs=50, seed=0)
+    ex = execute(planner, agent, with_policy_state(big, HierarchicalPolicy(agent)), starts, goals,
+                 budget=Budget(max_time=10.0), rng=torch.Generator().manual_seed(0), max_steps=agent.H**3)
+    assert float(ex.success.float().mean()) >= 0.98
+    ratio = (ex.path_length / env.geodesic(starts, goals))[ex.success]
+    assert float(ratio.median()) <= 1.3

@@ -11,3 +11,4 @@ smooth: false           # shortcut the found path with smooth_layer's reachabili
 smooth_layer: 0         # the layer whose check shortcuts, and that then executes the waypoints
 rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
 ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean
+tie_tol: 1.0e-4         # nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; see README)
