@@ -33,7 +33,7 @@ from planners.base import Budget, PlanningContext  # noqa: E402
 from planners.distance import LearnedDistance  # noqa: E402
 from planners.evaluation import cross_room_pairs  # noqa: E402
 
-DEFAULTS = {"vanilla": {}, "rrt": {}, "rrt_smooth": {"smooth": True}, "prm": {}}
+DEFAULTS = {"vanilla": {}, "rrt": {}, "rrt_smooth": {"smooth": True}, "rrt_tie0.3": {"tie_tol": 0.3}, "prm": {}}
 
 
 def time_planners(agent, env, starts, goals, budget, prm_nodes):

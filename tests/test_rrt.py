@@ -139,6 +139,8 @@ def test_bad_settings_say_what_to_change():
         HACRRT(goal_bias=1.5)
     with pytest.raises(ValueError, match="interp_dist"):
         HACRRT(interp_dist=0)
+    with pytest.raises(ValueError, match="tie_tol"):
+        HACRRT(tie_tol=-1)
     with pytest.raises(ValueError, match="layers >= 2"):
         _rrt(plane_agent(1, 5, ENV))
     with pytest.raises(ValueError, match="one value per layer"):
