@@ -90,13 +90,13 @@ class MlflowTracker:
 
 
 def download_run_checkpoint(run_id: str, dst: str | Path, tracking_uri: str | None = None,
-                            name: str = "checkpoints/last.pt") -> Path:
-    """Fetch a run's checkpoint artifact (for ``train.resume=<run id>``)."""
+                            name: str = "checkpoints/last.pt", option: str = "train.resume") -> Path:
+    """Fetch a run's checkpoint artifact (for ``train.resume=<run id>``, ``checkpoint=<run id>``)."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri or default_tracking_uri())
     try:
         client.get_run(run_id)
     except Exception as e:  # noqa: BLE001 - mlflow raises its own exception types
-        raise ValueError(f"train.resume={run_id!r} is neither a checkpoint file nor a run in {client.tracking_uri}") from e
+        raise ValueError(f"{option}={run_id!r} is neither a checkpoint file nor a run in {client.tracking_uri}") from e
     return Path(client.download_artifacts(run_id, name, str(dst)))

@@ -39,10 +39,13 @@ def _checkpoint_path(ref: str, tracking_uri: str | None, out_dir: Path) -> Path:
         return Path(ref)
     if any(sep in ref for sep in ("/", "\\")) or ref.endswith(".pt"):
         raise FileNotFoundError(f"checkpoint={ref!r}: no such checkpoint file")
+    dst = tempfile.mkdtemp(dir=out_dir)
     try:
-        return download_run_checkpoint(ref, tempfile.mkdtemp(dir=out_dir), tracking_uri, name="checkpoints/best.pt")
-    except Exception:  # noqa: BLE001 - an old run may only have last.pt
-        return download_run_checkpoint(ref, tempfile.mkdtemp(dir=out_dir), tracking_uri)
+        return download_run_checkpoint(ref, dst, tracking_uri, name="checkpoints/best.pt", option="checkpoint")
+    except ValueError:
+        raise
+    except Exception:  # noqa: BLE001 - a run without best.pt (never evaluated) still has last.pt
+        return download_run_checkpoint(ref, dst, tracking_uri, option="checkpoint")
 
 
 def load_agent(cfg: DictConfig, out_dir: Path):

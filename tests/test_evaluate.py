@@ -96,3 +96,33 @@ def test_bad_evaluation_configs_say_what_to_change(conf_dir, tmp_path):
         evaluate_from_config(_cfg(conf_dir, "agent=oracle", "pairs=diagonal"), tmp_path)
     with pytest.raises(EvalConfigError, match="episodes must be"):
         evaluate_from_config(_cfg(conf_dir, "agent=oracle", "episodes=0"), tmp_path)
+
+
+def test_checkpoint_by_mlflow_run_id_and_multirun_comparison_callback(conf_dir, tmp_path):
+    from mlflow.tracking import MlflowClient
+    from omegaconf import OmegaConf
+
+    from analysis.compare import CompareCallback
+
+    uri = f"sqlite:///{tmp_path / 'm.db'}"
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        tcfg = compose("train", overrides=["debug=ci", "env=two_rooms", "layers=2", "logger=mlflow", "logger.backend=mlflow",
+                                           f"logger.tracking_uri={uri}"])
+    run_id = train_from_config(tcfg, tmp_path / "train").run_id
+    sweep = tmp_path / "sweep"
+    for j, name in enumerate(("vanilla", "rrt")):
+        cfg = _cfg(conf_dir, f"checkpoint={run_id}", f"planner={name}", "pairs=uniform", "budget.max_time=0.2",
+                   "logger=mlflow", f"logger.tracking_uri={uri}")
+        r = evaluate_from_config(cfg, sweep / f"{j}_{name}")
+        assert r["agent"] == run_id
+    cb_cfg = OmegaConf.create({"hydra": {"sweep": {"dir": str(sweep)}},
+                               "logger": {"backend": "mlflow", "tracking_uri": uri, "experiment": None}})
+    CompareCallback().on_multirun_end(cb_cfg)
+    assert (sweep / "comparison.md").read_text().count("| vanilla |") == 1
+    assert (sweep / "success_by_distance.png").exists()
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("evaluate_point_maze")
+    runs = client.search_runs([exp.experiment_id])
+    assert sorted(r.data.tags.get("planner", r.info.run_name) for r in runs) == ["comparison", "rrt", "vanilla"]
+    comp = next(r for r in runs if r.info.run_name == "comparison")
+    assert sorted(a.path for a in client.list_artifacts(comp.info.run_id)) == ["comparison.md", "success_by_distance.png"]

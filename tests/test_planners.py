@@ -150,3 +150,30 @@ def test_oracle_reaches_98_percent_of_cross_room_goals_on_the_55_maze(name):
     assert float(ex.success.float().mean()) >= 0.98
     ratio = (ex.path_length / env.geodesic(starts, goals))[ex.success]
     assert float(ratio.median()) <= 1.3
+
+
+def test_executor_replans_when_a_waypoint_is_missed():
+    """A planner whose first plan detours through a point far out of reach: the executor gives
+    up on it after its step budget and, with replan on, plans again from where it stands."""
+    env, agent, ctx = _world(1)
+
+    class Detour(PLANNERS["vanilla"]):
+        calls = 0
+
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            Detour.calls += 1
+            if Detour.calls == 1:  # far corner first, to be reached by layer 0 in 5 steps: impossible
+                plan.waypoints = torch.cat([torch.tensor([[10.5, 0.5]]), plan.waypoints])
+            plan.layer = 0
+            return plan
+
+    s, g = torch.tensor([[1.5, 1.5]]), torch.tensor([[2.5, 3.5]])
+    tenv = with_policy_state(PointMazeEnv(num_envs=1, seed=0), HierarchicalPolicy(agent))
+    for replan, n_calls in ((True, 2), (False, 1)):
+        Detour.calls = 0
+        ex = execute(Detour().setup(ctx), agent, tenv, s, g, budget=BUDGET, rng=torch.Generator(), max_steps=60,
+                     waypoint_steps=5, replan=replan)
+        assert Detour.calls == n_calls and int(ex.replans[0]) == n_calls - 1
+        assert bool(ex.success[0])  # with replan: straight to the goal; without: on to the next waypoint, the goal
+        assert int(ex.steps[0]) > 5  # the first 5 steps went toward the detour
