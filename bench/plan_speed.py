@@ -97,7 +97,8 @@ def main() -> None:
     env = PointMazeEnv(num_envs=1, seed=0)
     starts, goals = cross_room_pairs(env.sample_free, room_labels(FOUR_ROOMS), args.pairs, 2024)
     budget = Budget(max_time=args.max_time)
-    report = {"pairs": args.pairs, "budget_s": args.max_time, "oracle": time_planners(OracleAgent(env, 3, 5), env, starts, goals, budget, 300)}
+    oracle = time_planners(OracleAgent(env, 3, 5), env, starts, goals, budget, 300)
+    report = {"pairs": args.pairs, "budget_s": args.max_time, "oracle": oracle}
     if args.checkpoint:
         state = load_checkpoint(args.checkpoint)
         cfg = OmegaConf.create(state["config"])
