@@ -7,6 +7,7 @@ defaults:
   - agent: hac
   - planner: rrt
   - logger: mlflow
+  - viz: none
   - optional debug: null
 
 checkpoint: null      # a checkpoint file or an MLflow run id (its env, agent and layers are used); null: agent=oracle

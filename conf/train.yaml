@@ -4,6 +4,7 @@ defaults:
   - env: four_rooms
   - agent: hac
   - logger: mlflow
+  - viz: none
   - optional debug: null   # debug=ci: tiny budgets (overrides the values below)
 
 layers: 3            # k, the number of HAC layers (>= 1)

@@ -12,7 +12,16 @@ from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoin
 from hac.checkpoint import load_checkpoint
 from hac.config import validate
 from hac.evaluation import make_test_pairs
-from hac.factory import episode_limit, make_agent, make_env, make_hindsight_goals, make_policy, updates_per_layer, with_policy_state
+from hac.factory import (
+    episode_limit,
+    make_agent,
+    make_env,
+    make_hindsight_goals,
+    make_policy,
+    make_training_viz,
+    updates_per_layer,
+    with_policy_state,
+)
 from hac.training import Trainer, TrainResult
 
 
@@ -66,7 +75,7 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
             checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
             generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
             stacked_updates=t.stacked_updates, save_buffers=t.save_buffers,
-            progress=t.progress,
+            progress=t.progress, viz=make_training_viz(cfg, eval_env_base, out_dir, tracker.run_id),
         )
         if resume_state is not None:
             trainer.load_state(resume_state)

@@ -62,3 +62,29 @@ def make_hindsight_goals(cfg: DictConfig) -> HindsightGoals:
 def with_policy_state(env, policy: HierarchicalPolicy) -> TransformedEnv:
     """The env plus ``is_init`` and the policy's carried per-layer state (reset to zeros)."""
     return TransformedEnv(env, Compose(InitTracker(), TensorDictPrimer(policy.state_spec(env.batch_size))))
+
+
+def default_qmap_goal(env) -> torch.Tensor:
+    """A fixed Q-map goal: the centre of the free cell farthest (geodesic) from the first free cell."""
+    from envs.grid_maze import free_cells
+
+    centres = free_cells(env.walls.cpu()).float() + 0.5
+    d = env.geodesic(centres[:1].expand_as(centres), centres)
+    return centres[int(torch.argmax(torch.where(torch.isfinite(d), d, -1.0)))]
+
+
+def make_training_viz(cfg: DictConfig, env, out_dir, run_id: str | None):
+    """``viz=rerun``: the training run's recording (``<out_dir>/recording.rrd``); ``viz=none``: None."""
+    v = cfg.viz
+    if v.backend == "none":
+        return None
+    if v.backend != "rerun":
+        raise ValueError(f"viz.backend must be 'rerun' or 'none', got {v.backend!r}")
+    from analysis.qmap import QMapProbe
+    from analysis.rerun_viz import RerunRecorder
+    from analysis.training_viz import TrainingViz
+
+    goal = torch.tensor(list(v.goal), dtype=torch.float32) if v.goal is not None else default_qmap_goal(env)
+    probe = QMapProbe(env.walls, goal, env.geodesic, v.per_cell)
+    rec = RerunRecorder(f"{out_dir}/recording.rrd", env.walls, int(cfg.layers), int(cfg.agent.H), v.per_cell, recording_id=run_id)
+    return TrainingViz(rec, probe, int(cfg.agent.H), out_dir, v.every)

@@ -50,7 +50,7 @@ class Trainer:
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
                  stop_success: float | None = None, max_wall_time: float | None = None, stacked_updates: bool = True,
                  save_buffers: bool = False, progress: bool = True,
-                 on_eval: Callable[[CurvePoint], None] | None = None):
+                 on_eval: Callable[[CurvePoint], None] | None = None, viz=None):
         self.agent, self.policy, self.train_env, self.eval_env = agent, policy, train_env, eval_env
         self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
         self.total_steps, self.steps_per_batch = total_steps, steps_per_batch
@@ -59,7 +59,7 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.tracker, self.generators, self.config = tracker, generators, config or {}
         self.stop_success, self.max_wall_time, self.stacked_updates = stop_success, max_wall_time, stacked_updates
-        self.save_buffers, self.progress, self.on_eval = save_buffers, progress, on_eval
+        self.save_buffers, self.progress, self.on_eval, self.viz = save_buffers, progress, on_eval, viz
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
         self._next_eval, self._next_ckpt = 0, checkpoint_every
@@ -108,6 +108,8 @@ class Trainer:
                                   "test/steps_mean": float(res.steps.float().mean())}, self.env_steps)
         if self.on_eval is not None:
             self.on_eval(point)
+        if self.viz is not None:
+            self.viz.on_eval(self.env_steps, self.agent, self.tracker, res.success_rate)
         if res.success_rate > self.best_success:
             self.best_success = res.success_rate
             save_checkpoint(self.state(), self.out_dir / "checkpoints" / "best.pt")
@@ -161,6 +163,8 @@ class Trainer:
                 for la in self.agent.layers:
                     metrics[f"layer{la.index}/buffer"] = len(la.buffer)
                 self.tracker.log_metrics(metrics, self.env_steps)
+                if self.viz is not None:
+                    self.viz.on_metrics(self.env_steps, metrics)
                 if self.env_steps >= self._next_eval:
                     t_eval = time.perf_counter()
                     success = self._evaluate()
@@ -186,5 +190,7 @@ class Trainer:
             best = self.out_dir / "checkpoints" / "best.pt"
             if best.exists():
                 self.tracker.log_artifact(best, "checkpoints")
+            if self.viz is not None:
+                self.viz.close(self.tracker)
             self.tracker.close(status)
         return TrainResult(self.curve, self.env_steps, self.wall_time, self.best_success, last, self.tracker.run_id)

@@ -87,10 +87,12 @@ class PlanResult:
 
 @dataclass(frozen=True)
 class PlannerData:
-    """The planner's graph: ``nodes (M, dim G)``, ``edges (E, 2)`` long (from, to)."""
+    """The planner's graph: ``nodes (M, dim G)`` (a tree's in insertion order), ``edges (E, 2)``
+    long (from, to), and ``rejected (R, dim G)``: samples the reachability check turned down."""
 
     nodes: torch.Tensor
     edges: torch.Tensor
+    rejected: torch.Tensor | None = None
 
 
 @dataclass

@@ -11,6 +11,7 @@ whatever waypoint was being pursued.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -38,6 +39,7 @@ class Execution:
     n_waypoints: torch.Tensor
     plan_length: torch.Tensor
     replans: torch.Tensor
+    trajectory: torch.Tensor | None = None  # (T + 1, N, dim G): where each episode was, step by step
     status: list[str] = field(default_factory=list)
     plans: list[PlanResult] = field(default_factory=list)
 
@@ -51,19 +53,28 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
 @torch.no_grad()
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
-            max_replans: int = 3, progress: bool = False) -> Execution:
+            max_replans: int = 3, progress: bool = False,
+            on_plan: Callable[[int, PlanResult, Planner], None] | None = None) -> Execution:
     """Plan and run one episode per (start, goal) pair.
 
     ``env``: a transformed env with the policy's state (``hac.factory.with_policy_state``) whose
     batch size is ``len(starts)`` and whose base env has ``queue_reset``. ``waypoint_steps``:
     primitive steps allowed per waypoint (default H^(layer+1), a full window of the executing layer).
-    ``progress``: a progress bar over the plans (planning is the slow part).
+    ``progress``: a progress bar over the plans (planning is the slow part). ``on_plan(episode,
+    plan, planner)`` is called after every solve (first plans and re-plans), while the planner still
+    holds that query's tree or roadmap (for visualisation).
     """
     n, sp = starts.shape[0], agent.spaces
     dev = env.device
     starts, goals = starts.to(dev), goals.to(dev)
-    plans = [planner.solve(starts[b], goals[b], budget=budget, rng=rng)
-             for b in tqdm(range(n), desc=f"planning ({planner.name})", unit="plan", disable=not progress, dynamic_ncols=True)]
+    def solve(b: int, start: torch.Tensor) -> PlanResult:
+        plan = planner.solve(start, goals[b], budget=budget, rng=rng)
+        if on_plan is not None:
+            on_plan(b, plan, planner)
+        return plan
+
+    plans = [solve(b, starts[b]) for b in tqdm(range(n), desc=f"planning ({planner.name})", unit="plan",
+                                               disable=not progress, dynamic_ncols=True)]
     m = plans[0].layer
     if any(p.layer != m for p in plans):
         raise ValueError("all plans of one batch must be executed by the same layer")
@@ -83,6 +94,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     )
     env.base_env.queue_reset(sp.f_state_to_goal(starts), goals)
     td = env.reset()
+    trajectory = [sp.f_state_to_goal(td.get(keys.OBS)).cpu()]
     idx = [0] * n
     spent = torch.zeros(n, dtype=torch.long, device=dev)
     target = torch.zeros(n, sub.layers[m].goal_box.dim, device=dev)
@@ -99,6 +111,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         td = env.step(policy(td))
         s2 = td.get((keys.NEXT, keys.OBS))
         live = ~done
+        trajectory.append(torch.where(live.unsqueeze(-1), sp.f_state_to_goal(s2), trajectory[-1].to(dev)).cpu())
         out.path_length += torch.where(live, (sp.f_state_to_goal(s2) - sp.f_state_to_goal(s)).norm(dim=-1), 0.0).cpu()
         term = td.get((keys.NEXT, keys.TERMINATED)).reshape(n) & live
         out.success |= term.cpu()
@@ -112,7 +125,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         advance = (hit | missed) & ~done
         for b in torch.nonzero(advance).reshape(-1).tolist():
             if bool(missed[b]) and replan and int(out.replans[b]) < max_replans:
-                plans[b] = planner.solve(s2[b], goals[b], budget=budget, rng=rng)
+                plans[b] = solve(b, s2[b])
                 if plans[b].layer != m:
                     raise ValueError("a re-plan must be executed by the same layer as the first plan")
                 idx[b] = 0
@@ -126,4 +139,5 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         spent = torch.where(advance, 0, spent)
         need = advance
         td = step_mdp(td)
+    out.trajectory = torch.stack(trajectory)
     return out

@@ -105,31 +105,130 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     planner.setup(PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
     tenv = with_policy_state(env, HierarchicalPolicy(agent))
 
-    t0 = time.perf_counter()
-    ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
-                 max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
-                 max_replans=cfg.execute.max_replans, progress=cfg.progress)
-    geo = env.geodesic(starts.cpu(), goals.cpu())
-    summary = summarize(ex, geo, list(cfg.buckets))
-    summary["wall_time_s"] = time.perf_counter() - t0
-    report = {
-        "planner": cfg.planner.name, "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
-        "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
-        "summary": summary,
-        "episodes": {
-            "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
-            "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
-            "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
-            "waypoints": [p.waypoints.tolist() for p in ex.plans],
-        },
-    }
-    path = Path(cfg.out) if cfg.out else out_dir / "evaluation.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1))
-    tmp.replace(path)
-    _track(cfg, report, path)
+    tracker = _tracker(cfg, source, run_cfg.env.name)
+    try:
+        rec, on_plan = _recorder(cfg, env, agent, planner, starts, goals, out_dir, tracker.run_id)
+        t0 = time.perf_counter()
+        ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
+                     max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
+                     max_replans=cfg.execute.max_replans, progress=cfg.progress, on_plan=on_plan)
+        wall = time.perf_counter() - t0
+        geo = env.geodesic(starts.cpu(), goals.cpu())
+        summary = summarize(ex, geo, list(cfg.buckets))
+        summary["wall_time_s"] = wall
+        report = {
+            "planner": cfg.planner.name, "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
+            "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
+            "summary": summary,
+            "episodes": {
+                "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
+                "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
+                "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
+                "waypoints": [p.waypoints.tolist() for p in ex.plans],
+            },
+        }
+        path = Path(cfg.out) if cfg.out else out_dir / "evaluation.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(report, indent=1))
+        tmp.replace(path)
+        s = report["summary"]
+        tracker.log_metrics({k: v for k, v in s.items() if isinstance(v, int | float)}, step=0)
+        for j, b in enumerate(s["success_by_distance"]):
+            if b["success_rate"] is not None:
+                tracker.log_metrics({"success_by_distance": b["success_rate"]}, step=j)
+        tracker.log_artifact(path)
+        if rec is not None:
+            for b in range(min(len(starts), int(cfg.viz.episodes))):
+                rec.log_path(b, ex.trajectory[:, b], bool(ex.success[b]))
+            tracker.log_artifact(rec.close())
+            from analysis.plan_plot import plan_figure
+
+            data = rec.first_plan_data
+            png = plan_figure(env.walls, data, starts[0], ex.plans[0].waypoints, ex.trajectory[:, 0], bool(ex.success[0]),
+                              out_dir / "plan_episode0.png", f"{cfg.planner.name}: episode 0, {ex.status[0]}")
+            tracker.log_artifact(png)
+    except BaseException:
+        tracker.close("FAILED")
+        raise
+    tracker.close()
     return report
+
+
+def _tracker(cfg: DictConfig, source: str, env_name: str):
+    if cfg.logger.backend != "mlflow":
+        return NullTracker()
+    params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
+              "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
+              "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": source}
+    return MlflowTracker(
+        experiment=cfg.logger.experiment or f"evaluate_{env_name}", params=params, tracking_uri=cfg.logger.tracking_uri,
+        run_name=cfg.logger.run_name or cfg.planner.name,
+        tags={"planner": cfg.planner.name, "checkpoint": source, "env": env_name, "pairs": cfg.pairs},
+    )
+
+
+def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_dir: Path, run_id: str | None):
+    """``viz=rerun``: the evaluation's recording (Q-maps for the first goal, then per recorded
+    episode the tree or roadmap, the rejected samples, the plan and the walked path)."""
+    if cfg.viz.backend == "none":
+        return None, None
+    from analysis.qmap import QMapProbe
+    from analysis.rerun_viz import RerunRecorder
+
+    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id)
+    rec.first_plan_data = None
+    probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell))
+    rec.log_geodesic(probe.geodesic)
+    q, corr = probe(agent)
+    rec.log_qmaps(0, q, goals[0].cpu(), corr)
+    n = int(cfg.viz.episodes)
+
+    def on_plan(b, plan, planner_):
+        if b == 0 and rec.first_plan_data is None:
+            rec.first_plan_data = planner_.planner_data()
+        if b < n:
+            rec.log_plan(b, starts[b].cpu(), goals[b].cpu(), planner_.planner_data(), plan.waypoints, tree=planner_.name == "rrt")
+
+    return rec, on_plan
+
+
+def _tracker(cfg: DictConfig, source: str, env_name: str):
+    if cfg.logger.backend != "mlflow":
+        return NullTracker()
+    params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
+              "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
+              "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": source}
+    return MlflowTracker(
+        experiment=cfg.logger.experiment or f"evaluate_{env_name}", params=params, tracking_uri=cfg.logger.tracking_uri,
+        run_name=cfg.logger.run_name or cfg.planner.name,
+        tags={"planner": cfg.planner.name, "checkpoint": source, "env": env_name, "pairs": cfg.pairs},
+    )
+
+
+def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_dir: Path, run_id: str | None):
+    """``viz=rerun``: the evaluation's recording (Q-maps for the first goal, then per recorded
+    episode the tree or roadmap, the rejected samples, the plan and the walked path)."""
+    if cfg.viz.backend == "none":
+        return None, None
+    from analysis.qmap import QMapProbe
+    from analysis.rerun_viz import RerunRecorder
+
+    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id)
+    rec.first_plan_data = None
+    probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell))
+    rec.log_geodesic(probe.geodesic)
+    q, corr = probe(agent)
+    rec.log_qmaps(0, q, goals[0].cpu(), corr)
+    n = int(cfg.viz.episodes)
+
+    def on_plan(b, plan, planner_):
+        if b == 0 and rec.first_plan_data is None:
+            rec.first_plan_data = planner_.planner_data()
+        if b < n:
+            rec.log_plan(b, starts[b].cpu(), goals[b].cpu(), planner_.planner_data(), plan.waypoints, tree=planner_.name == "rrt")
+
+    return rec, on_plan
 
 
 def _track(cfg: DictConfig, report: dict, path: Path) -> None:

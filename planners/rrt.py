@@ -86,7 +86,8 @@ class HACRRT(Planner):
     def planner_data(self) -> PlannerData:
         if self.tree is None:
             return super().planner_data()
-        return PlannerData(self.tree.nodes.clone(), self.tree.edges())
+        rejected = torch.stack(self._rejected) if self._rejected else torch.zeros(0, self.tree.nodes.shape[1])
+        return PlannerData(self.tree.nodes.clone(), self.tree.edges(), rejected)
 
     # Algorithm 1 ----------------------------------------------------------------------------
     def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
@@ -96,6 +97,7 @@ class HACRRT(Planner):
         self.dist.reset_stats()
         self.clear_query()
         self.tree = Tree(sp.goal.dim, sp.state.dim, self.context.device)
+        self._rejected: list[torch.Tensor] = []
         root = sp.f_state_to_goal(start)
         self.tree.add(root, start, -1, 0.0)
         self._goal, self._rng, self._clock = goal, rng, BudgetClock(budget)
@@ -143,6 +145,8 @@ class HACRRT(Planner):
                 thr = self.thresholds[i - 1] * frac
                 d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
                 if d >= thr:  # the collision check
+                    if i == 1:
+                        self._rejected.append(sp.f_subgoal_to_goal(v))
                     continue
                 if i > 1:
                     self._expand(i - 1, v)

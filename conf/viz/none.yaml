@@ -1,0 +1,2 @@
+# No visualisation (costs nothing).
+backend: none
