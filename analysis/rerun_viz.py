@@ -23,7 +23,8 @@ import torch
 
 from envs.grid_maze import wall_rectangles
 
-WALL, TREE, REJECTED, PLAN, OK, FAIL, GOAL = (90, 90, 90), (120, 170, 255), (255, 120, 60), (255, 230, 0), (40, 220, 90), (230, 40, 40), (255, 40, 200)
+WALL, TREE, REJECTED, PLAN = (90, 90, 90), (120, 170, 255), (255, 120, 60), (255, 230, 0)
+OK, FAIL, GOAL = (40, 220, 90), (230, 40, 40), (255, 40, 200)
 
 
 def make_blueprint(k: int) -> rrb.Blueprint:
@@ -100,7 +101,8 @@ class RerunRecorder:
             self.rec.log(f"{e}/roadmap/edges", rr.LineStrips2D(nodes[edges], colors=(*TREE, 60), radii=0.02 * self.pc, draw_order=29.0))
             self.rec.log(f"{e}/roadmap/nodes", rr.Points2D(nodes, colors=TREE, radii=0.06 * self.pc, draw_order=31.0))
         if data.rejected is not None and len(data.rejected):
-            self.rec.log(f"{e}/rejected", rr.Points2D(self.xy(data.rejected[:, :2]), colors=REJECTED, radii=0.06 * self.pc, draw_order=32.0))
+            self.rec.log(f"{e}/rejected", rr.Points2D(self.xy(data.rejected[:, :2]), colors=REJECTED, radii=0.06 * self.pc,
+                                                      draw_order=32.0))
         self._tick()
         line = torch.cat([start[None, :2].cpu(), waypoints[:, :2].cpu()])
         self.rec.log(f"{e}/plan", rr.LineStrips2D([self.xy(line)], colors=PLAN, radii=0.1 * self.pc, draw_order=35.0))

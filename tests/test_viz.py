@@ -8,7 +8,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from rerun.chunk import RrdReader
 
-from analysis.qmap import QMapProbe, grid_points, q_maps, rank_correlation
+from analysis.qmap import QMapProbe, grid_points, rank_correlation
 from analysis.rerun_viz import RerunRecorder
 from envs.four_rooms import PointMazeEnv
 from envs.oracle import OracleAgent
