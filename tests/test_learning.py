@@ -4,9 +4,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from analysis.qmap import QMapProbe
+from hac.checkpoint import load_checkpoint
 from hac.evaluation import make_test_pairs, run_test_episodes
 from hac.experiment import train_from_config
-from hac.factory import make_agent, make_env, make_policy, with_policy_state
+from hac.factory import default_qmap_goal, make_agent, make_env, make_policy, with_policy_state
 
 
 def _cfg(conf_dir, overrides):
@@ -24,20 +26,36 @@ def _untrained_success(cfg):
     return run_test_episodes(policy, with_policy_state(env, policy), starts, goals, limit).success_rate
 
 
+def _qmap_corr(cfg, checkpoint=None) -> list[float]:
+    """Rank correlation of each layer's -Q with the geodesic distance, for a fixed goal."""
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg, 1, 0)
+    agent = make_agent(cfg, env.spaces, cfg.seed)
+    if checkpoint is not None:
+        agent.load_state_dict(load_checkpoint(checkpoint)["agent"])
+    return QMapProbe(env.walls, default_qmap_goal(env), env.geodesic, per_cell=2)(agent)[1]
+
+
 def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path):
     cfg = _cfg(conf_dir, ["env=two_rooms", "layers=2", "agent.H=4", "seed=0", "train.total_steps=8000",
                           "train.num_envs=8", "train.learning_starts=1000", "train.updates_per_batch=60",
                           "train.eval_every=2000", "agent.batch_size=128"])
     before = _untrained_success(cfg)
+    corr_before = _qmap_corr(cfg)
     res = train_from_config(cfg, tmp_path)
     assert res.best_success >= before + 0.3, (before, res.curve)
     assert res.best_success >= 0.6, res.curve
+    corr_after = _qmap_corr(cfg, res.last_checkpoint)  # the Q-maps learned the maze (layer 0 at least)
+    assert corr_after[0] >= corr_before[0] + 0.2 and corr_after[0] >= 0.6, (corr_before, corr_after)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
 def test_four_rooms_three_layers_learns(conf_dir, tmp_path, seed):
     """The issue's target: resize-1 FourRooms, 3 layers, >= 90% test success (the bench measures its time)."""
-    cfg = _cfg(conf_dir, [f"seed={seed}", "train.total_steps=150000", "train.stop_success=0.9"])
+    cfg = _cfg(conf_dir, [f"seed={seed}", "train.total_steps=400000", "train.stop_success=0.9"])
+    corr_before = _qmap_corr(cfg)
     res = train_from_config(cfg, tmp_path)
     assert res.best_success >= 0.9, res.curve
+    corr_after = _qmap_corr(cfg, res.last_checkpoint)  # the paper's Q-map check: layers 0 and 1 learned the maze
+    assert min(corr_after[:2]) >= 0.8 and corr_after[0] > corr_before[0] + 0.3, (corr_before, corr_after)
