@@ -12,9 +12,12 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> float:
+    from analysis.sweep_tracking import run_job
     from planners.experiment import evaluate_from_config
 
-    report = evaluate_from_config(cfg, HydraConfig.get().runtime.output_dir)
+    report = run_job(evaluate_from_config, cfg, HydraConfig.get().runtime.output_dir)
+    if report is None:  # a failed job of a multirun (its run is marked FAILED; the sweep goes on)
+        return float("nan")
     s = report["summary"]
     print(f"{report['planner']}: success {s['success_rate']:.2f} [{s['success_ci95_low']:.2f}, {s['success_ci95_high']:.2f}]"
           f"  plan time median {s['plan_time_median_s'] * 1e3:.1f} ms  path/geodesic {s['path_length_ratio_median']:.2f}")

@@ -7,9 +7,12 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float:
+    from analysis.sweep_tracking import run_job
     from hac.experiment import train_from_config
 
-    result = train_from_config(cfg, HydraConfig.get().runtime.output_dir)
+    result = run_job(train_from_config, cfg, HydraConfig.get().runtime.output_dir)
+    if result is None:  # a failed job of a multirun (its run is marked FAILED; the sweep goes on)
+        return float("nan")
     print(f"env steps {result.env_steps}  wall {result.wall_time:.1f}s  best test success {result.best_success:.2f}"
           f"  checkpoint {result.last_checkpoint}")
     return result.best_success

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
+
+from analysis.sweep_tracking import PARENT_ENV
 
 
 def load_reports(paths: list[str | Path]) -> list[dict]:
@@ -74,7 +77,16 @@ def compare(paths: list[str | Path], out_dir: str | Path, tracking_uri: str | No
     md = out / "comparison.md"
     md.write_text(table(reports))
     png = plot_success_by_distance(reports, out / "success_by_distance.png")
-    if log_mlflow:
+    parent = os.environ.get(PARENT_ENV)
+    if log_mlflow and parent:  # inside a tracked multirun: the sweep's parent run gets them
+        from mlflow.tracking import MlflowClient
+
+        from analysis.tracking import default_tracking_uri
+
+        client = MlflowClient(tracking_uri or default_tracking_uri())
+        client.log_artifact(parent, str(md))
+        client.log_artifact(parent, str(png))
+    elif log_mlflow:
         from analysis.tracking import MlflowTracker
 
         tracker = MlflowTracker(experiment or f"evaluate_{reports[0]['env']}", params={"planners": [r["planner"] for r in reports]},

@@ -42,11 +42,12 @@ class NullTracker:
 
 
 class MlflowTracker:
-    """One MLflow run. ``resume_run_id`` continues an existing run (``train.resume``)."""
+    """One MLflow run. ``resume_run_id`` continues an existing run (``train.resume``);
+    ``parent_run_id`` nests it under a sweep's parent run."""
 
     def __init__(self, experiment: str, params: Mapping[str, Any], tracking_uri: str | None = None,
                  run_name: str | None = None, resume_run_id: str | None = None, flush_every: int = 200,
-                 tags: Mapping[str, str] | None = None):
+                 tags: Mapping[str, str] | None = None, parent_run_id: str | None = None):
         import mlflow
         from mlflow.tracking import MlflowClient
 
@@ -58,7 +59,10 @@ class MlflowTracker:
         else:
             exp = self.client.get_experiment_by_name(experiment)
             exp_id = exp.experiment_id if exp is not None else self.client.create_experiment(experiment)
-            run = self.client.create_run(exp_id, run_name=run_name, tags=dict(tags or {}))
+            tags = {k: str(v)[:5000] for k, v in (tags or {}).items()}
+            if parent_run_id is not None:
+                tags["mlflow.parentRunId"] = parent_run_id
+            run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
             self.run_id = run.info.run_id
             items = [mlflow.entities.Param(k, str(v)[:6000]) for k, v in flatten(params).items()]
             for i in range(0, len(items), 100):

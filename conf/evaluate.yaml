@@ -9,6 +9,7 @@ defaults:
   - logger: mlflow
   - viz: none
   - optional debug: null
+  - override hydra/launcher: joblib   # multirun: one job per core at a time (hydra.launcher.n_jobs=N to change)
 
 checkpoint: null      # a checkpoint file or an MLflow run id (its env, agent and layers are used); null: agent=oracle
 layers: 3             # only for agent=oracle (a checkpoint brings its own)
@@ -32,6 +33,8 @@ out: null             # JSON path; null: <run dir>/evaluation.json
 
 hydra:
   callbacks:
+    sweep:     # after -m: an MLflow parent run over the jobs' runs, with the sweep table and heatmap
+      _target_: analysis.sweep_tracking.SweepCallback
     compare:   # after -m: comparison.md + success_by_distance.png in the sweep dir (and MLflow)
       _target_: analysis.compare.CompareCallback
   job:

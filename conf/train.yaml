@@ -5,7 +5,8 @@ defaults:
   - agent: hac
   - logger: mlflow
   - viz: none
-  - optional debug: null   # debug=ci: tiny budgets (overrides the values below)
+  - optional debug: null
+  - override hydra/launcher: joblib   # multirun: one job per core at a time (hydra.launcher.n_jobs=N to change)   # debug=ci: tiny budgets (overrides the values below)
 
 layers: 3            # k, the number of HAC layers (>= 1)
 seed: 0
@@ -30,5 +31,8 @@ train:
   progress: true             # progress bar
 
 hydra:
+  callbacks:
+    sweep:     # after -m: an MLflow parent run over the jobs' runs, with learning curves across seeds
+      _target_: analysis.sweep_tracking.SweepCallback
   job:
     chdir: false

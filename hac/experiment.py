@@ -8,6 +8,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
 from hac.checkpoint import load_checkpoint
 from hac.config import validate
@@ -56,11 +57,10 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
     resolved = OmegaConf.to_container(cfg, resolve=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     if cfg.logger.backend == "mlflow":
-        tracker = MlflowTracker(
-            experiment=cfg.logger.experiment or cfg.env.name, params=resolved, tracking_uri=cfg.logger.tracking_uri,
-            run_name=cfg.logger.run_name, resume_run_id=resume_state.get("run_id") if resume_state else None,
-            tags={"env": cfg.env.name, "layers": str(cfg.layers), "seed": str(cfg.seed)},
-        )
+        kw = tracker_kwargs(cfg.logger.experiment or cfg.env.name, cfg.logger.run_name, resolved,
+                            {"env": cfg.env.name, "layers": str(cfg.layers), "seed": str(cfg.seed)})
+        tracker = MlflowTracker(tracking_uri=cfg.logger.tracking_uri,
+                                resume_run_id=resume_state.get("run_id") if resume_state else None, **kw)
         tracker.log_artifact(out_dir / "config.yaml")
     else:
         tracker = NullTracker()

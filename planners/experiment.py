@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
 from envs.grid_maze import is_free, room_labels
 from envs.oracle import OracleAgent
@@ -95,18 +96,17 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     agent, run_cfg, source = load_agent(cfg, out_dir)
-    planner = make_planner(cfg.planner)
-    budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
-    n = int(cfg.episodes)
-    max_steps = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
-    env = make_env(run_cfg, n, cfg.seed + 7)
-    env.max_steps = max_steps
-    starts, goals = query_pairs(cfg, run_cfg, env)
-    planner.setup(PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
-    tenv = with_policy_state(env, HierarchicalPolicy(agent))
-
     tracker = _tracker(cfg, source, run_cfg.env.name)
-    try:
+    try:  # from here on a failure closes the MLflow run as FAILED
+        planner = make_planner(cfg.planner)
+        budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
+        n = int(cfg.episodes)
+        max_steps = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
+        env = make_env(run_cfg, n, cfg.seed + 7)
+        env.max_steps = max_steps
+        starts, goals = query_pairs(cfg, run_cfg, env)
+        planner.setup(PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
+        tenv = with_policy_state(env, HierarchicalPolicy(agent))
         rec, on_plan = _recorder(cfg, env, agent, planner, starts, goals, out_dir, tracker.run_id)
         t0 = time.perf_counter()
         ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
@@ -161,11 +161,9 @@ def _tracker(cfg: DictConfig, source: str, env_name: str):
     params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
               "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
               "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": source}
-    return MlflowTracker(
-        experiment=cfg.logger.experiment or f"evaluate_{env_name}", params=params, tracking_uri=cfg.logger.tracking_uri,
-        run_name=cfg.logger.run_name or cfg.planner.name,
-        tags={"planner": cfg.planner.name, "checkpoint": source, "env": env_name, "pairs": cfg.pairs},
-    )
+    kw = tracker_kwargs(cfg.logger.experiment or f"evaluate_{env_name}", cfg.logger.run_name or cfg.planner.name, params,
+                        {"planner": cfg.planner.name, "checkpoint": source, "env": env_name, "pairs": cfg.pairs})
+    return MlflowTracker(tracking_uri=cfg.logger.tracking_uri, **kw)
 
 
 def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_dir: Path, run_id: str | None):
@@ -191,66 +189,3 @@ def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_
             rec.log_plan(b, starts[b].cpu(), goals[b].cpu(), planner_.planner_data(), plan.waypoints, tree=planner_.name == "rrt")
 
     return rec, on_plan
-
-
-def _tracker(cfg: DictConfig, source: str, env_name: str):
-    if cfg.logger.backend != "mlflow":
-        return NullTracker()
-    params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
-              "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
-              "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": source}
-    return MlflowTracker(
-        experiment=cfg.logger.experiment or f"evaluate_{env_name}", params=params, tracking_uri=cfg.logger.tracking_uri,
-        run_name=cfg.logger.run_name or cfg.planner.name,
-        tags={"planner": cfg.planner.name, "checkpoint": source, "env": env_name, "pairs": cfg.pairs},
-    )
-
-
-def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_dir: Path, run_id: str | None):
-    """``viz=rerun``: the evaluation's recording (Q-maps for the first goal, then per recorded
-    episode the tree or roadmap, the rejected samples, the plan and the walked path)."""
-    if cfg.viz.backend == "none":
-        return None, None
-    from analysis.qmap import QMapProbe
-    from analysis.rerun_viz import RerunRecorder
-
-    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id)
-    rec.first_plan_data = None
-    probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell))
-    rec.log_geodesic(probe.geodesic)
-    q, corr = probe(agent)
-    rec.log_qmaps(0, q, goals[0].cpu(), corr)
-    n = int(cfg.viz.episodes)
-
-    def on_plan(b, plan, planner_):
-        if b == 0 and rec.first_plan_data is None:
-            rec.first_plan_data = planner_.planner_data()
-        if b < n:
-            rec.log_plan(b, starts[b].cpu(), goals[b].cpu(), planner_.planner_data(), plan.waypoints, tree=planner_.name == "rrt")
-
-    return rec, on_plan
-
-
-def _track(cfg: DictConfig, report: dict, path: Path) -> None:
-    if cfg.logger.backend != "mlflow":
-        NullTracker().close()
-        return
-    s = report["summary"]
-    params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
-              "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
-              "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": report["agent"]}
-    tracker = MlflowTracker(
-        experiment=cfg.logger.experiment or f"evaluate_{report['env']}", params=params, tracking_uri=cfg.logger.tracking_uri,
-        run_name=cfg.logger.run_name or cfg.planner.name,
-        tags={"planner": cfg.planner.name, "checkpoint": report["agent"], "env": report["env"], "pairs": cfg.pairs},
-    )
-    try:
-        tracker.log_metrics({k: v for k, v in s.items() if isinstance(v, int | float)}, step=0)
-        for j, b in enumerate(s["success_by_distance"]):
-            if b["success_rate"] is not None:
-                tracker.log_metrics({"success_by_distance": b["success_rate"]}, step=j)
-        tracker.log_artifact(path)
-    except BaseException:
-        tracker.close("FAILED")
-        raise
-    tracker.close()

@@ -1,0 +1,97 @@
+"""Hydra multiruns tracked in MLflow: parent and child runs, failed jobs, the sweep table and figure."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.utils import get_class
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _multirun(script, args, tmp_path, name):
+    uri = f"sqlite:///{tmp_path / (name + '.db')}"
+    sweep_dir = tmp_path / name
+    cmd = [sys.executable, script, "-m", *args, "hydra.launcher.n_jobs=2", f"logger.tracking_uri={uri}", f"hydra.sweep.dir={sweep_dir}"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(uri)
+    parent_id = (sweep_dir / "mlflow_parent_run.txt").read_text().strip()
+    parent = client.get_run(parent_id)
+    children = client.search_runs([parent.info.experiment_id], filter_string=f"tags.mlflow.parentRunId = '{parent_id}'")
+    return client, parent, children, sweep_dir, out.stdout
+
+
+@pytest.fixture(scope="module")
+def eval_sweep(tmp_path_factory):
+    # 3 x 2 = 6 jobs, 2 at a time; interp_dist=-1 is a bad value, so 2 of the jobs fail
+    args = ["agent=oracle", "planner=rrt", "planner.thresholds=3.0,4.5", "planner.interp_dist=0.5,1.0,-1.0", "episodes=2",
+            "budget.max_time=null", "budget.max_iterations=300", "progress=false"]
+    return _multirun("evaluate.py", args, tmp_path_factory.mktemp("sweep"), "eval")
+
+
+def test_multirun_makes_a_parent_run_with_a_child_per_job(eval_sweep):
+    client, parent, children, sweep_dir, _ = eval_sweep
+    assert parent.data.tags["kind"] == "sweep"
+    assert len(children) == 6
+    ok = [c for c in children if c.info.status == "FINISHED"]
+    assert len(ok) == 4
+    for c in children:
+        assert "planner.thresholds" in c.info.run_name and "planner.interp_dist" in c.info.run_name
+        assert c.data.tags["sweep.planner.thresholds"] in ("3.0", "4.5")
+        assert c.data.params["sweep.planner.interp_dist"] == c.data.tags["sweep.planner.interp_dist"]  # params too
+    for c in ok:
+        assert c.data.metrics["success_rate"] == 1.0
+    md = (sweep_dir / "sweep_table.md").read_text()
+    assert md.count("| FINISHED |") == 4 and md.count("| FAILED |") == 2
+    assert (sweep_dir / "sweep_heatmap.png").stat().st_size > 1000
+    names = {a.path for a in client.list_artifacts(parent.info.run_id)}
+    assert {"sweep_table.md", "sweep_heatmap.png", "comparison.md", "success_by_distance.png"} <= names
+
+
+def test_a_failing_job_is_marked_failed_and_the_others_complete(eval_sweep):
+    client, parent, children, sweep_dir, stdout = eval_sweep
+    failed = [c for c in children if c.info.status == "FAILED"]
+    assert len(failed) == 2 and all(c.data.tags["sweep.planner.interp_dist"] == "-1.0" for c in failed)
+    assert parent.info.status == "FAILED"  # the sweep as a whole says so
+    assert len(list(sweep_dir.glob("*/FAILED.txt"))) == 2
+    assert "interp_dist must be > 0" in next(sweep_dir.glob("*/FAILED.txt")).read_text()
+    assert len(list(sweep_dir.glob("*/evaluation.json"))) == 4  # the others wrote their reports
+
+
+def test_training_sweep_aggregates_learning_curves(tmp_path):
+    args = ["debug=ci", "seed=0,1", "train.total_steps=2000", "logger=mlflow", "logger.backend=mlflow"]
+    client, parent, children, sweep_dir, _ = _multirun("train.py", args, tmp_path, "train")
+    assert len(children) == 2 and all(c.info.status == "FINISHED" for c in children)
+    assert parent.info.status == "FINISHED"
+    assert (sweep_dir / "sweep_curves.png").exists()
+    assert "| 0 |" in (sweep_dir / "sweep_table.md").read_text()
+
+
+@pytest.mark.parametrize("config", ["train", "evaluate"])
+@pytest.mark.parametrize("launcher", ["submitit_slurm", "submitit_local", "ray", "joblib"])
+def test_launcher_configs_compose_and_build(config, launcher):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(config, overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True)
+    target = cfg.hydra.launcher._target_
+    assert launcher.split("_")[0] in target.lower()
+    params = {k: v for k, v in OmegaConf.to_container(cfg.hydra.launcher, resolve=False).items() if k != "_target_"}
+    get_class(target)(**params)  # the launcher accepts its configuration (running it needs a cluster)
+
+
+def test_experiment_recipes_compose():
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        c = compose("evaluate", overrides=["+experiment=eval_rrt_threshold_interp"], return_hydra_config=True)
+        assert c.planner.name == "rrt" and c.episodes == 50
+        assert c.hydra.sweeper.params["planner.thresholds"] == "2.0,3.0,4.0,4.5"
+        c = compose("evaluate", overrides=["+experiment=eval_paper_comparison"], return_hydra_config=True)
+        assert c.hydra.sweeper.params["planner"] == "vanilla,rrt,prm"
+        c = compose("train", overrides=["+experiment=train_seeds_layers"], return_hydra_config=True)
+        assert c.hydra.sweeper.params["layers"] == "2,3"
