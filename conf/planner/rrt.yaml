@@ -3,7 +3,7 @@ name: rrt
 goal_bias: 0.5          # top layer: probability of pursuing the query goal (else a uniform random goal in G)
 random_goal_prob: 0.1   # layers below the top: probability of a uniform random goal instead of the given subgoal
 thresholds: null        # collision check -Q_i < threshold_i for layers 0..k-2 (a number or a list); null: H - 0.5
-interp_dist: 1.0        # layer 1's subgoal is moved to at most this far (in G) from the tree node
+interp_dist: 2.0        # layer 1's subgoal is moved to at most this far (in G) from the tree node (sweep: 2.0 beat 0.5 and 1.0)
 interp_retries: 0       # ours: on rejection retry at half the distance, this many times (0: the paper)
 n_steps: 10             # N: expansion steps per layer and call
 max_nodes: 20_000
