@@ -40,6 +40,32 @@ def _buf(layers, module: str, name: str) -> torch.Tensor:
     return torch.stack([getattr(getattr(la, module), name) for la in layers]).unsqueeze(1)  # (k, 1, d)
 
 
+def _constants(layers: list[HACLayer]) -> dict:
+    """What does not change between updates, computed once per set of layers: the stacked input /
+    output normalisers, the relative-subgoal masks and reaches, and the parameter lists (the
+    tensors are updated in place, so the lists stay valid). Kept on the first layer; build the
+    layers on their device before the first update."""
+    key = tuple(id(la) for la in layers)
+    cache = layers[0].__dict__.setdefault("_stack_cache", {})
+    c = cache.get(key)
+    if c is None or any(a is not b for a, b in zip(c["layers"], layers)):
+        k = len(layers)
+        dev = layers[0].actor.s_c.device
+        c = {name: _buf(layers, "actor", name) for name in ("s_c", "s_h", "g_c", "g_h", "a_c", "a_h")}
+        c["relative"] = torch.tensor([la.actor.reach is not None for la in layers], device=dev).view(k, 1, 1)
+        c["reach"] = torch.stack([la.actor.reach if la.actor.reach is not None else la.actor.a_h for la in layers]).unsqueeze(1)
+        c["params"] = [p for la in layers for g in la.optimizer.param_groups for p in g["params"]]
+        c["online_params"], c["target_params"] = [], []
+        if layers[0].target_tau is not None:
+            for la in layers:
+                for net, target in ((la.actor, la.target_actor), (la.critic, la.target_critic)):
+                    c["online_params"] += list(net.parameters())
+                    c["target_params"] += list(target.parameters())
+        c["layers"] = list(layers)
+        cache[key] = c
+    return c
+
+
 def can_stack(layers: list[HACLayer]) -> bool:
     """True when every layer's actor and critic have the same shapes and settings."""
     a = layers[0]
@@ -66,11 +92,8 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = No
     t_actors = [la.target_actor for la in layers] if has_targets else actors
     t_critics = [la.target_critic for la in layers] if has_targets else critics
 
-    s_c, s_h = _buf(layers, "actor", "s_c"), _buf(layers, "actor", "s_h")
-    g_c, g_h = _buf(layers, "actor", "g_c"), _buf(layers, "actor", "g_h")
-    a_c, a_h = _buf(layers, "actor", "a_c"), _buf(layers, "actor", "a_h")
-    relative = torch.tensor([la.actor.reach is not None for la in layers], device=s.device).view(k, 1, 1)
-    reach = torch.stack([la.actor.reach if la.actor.reach is not None else la.actor.a_h for la in layers]).unsqueeze(1)
+    c = _constants(layers)
+    s_c, s_h, g_c, g_h, a_c, a_h, relative, reach = (c[name] for name in ("s_c", "s_h", "g_c", "g_h", "a_c", "a_h", "relative", "reach"))
     f_s = first.actor.f_state_to_action
 
     def pre_tanh(nets, params, s_, g_):
@@ -109,14 +132,15 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = No
         if cfg.actor_reg > 0:
             a_loss = a_loss + cfg.actor_reg * (pre**2).mean((1, 2))
         loss = loss + a_loss.sum()
-    for la in layers:
-        la.optimizer.zero_grad(set_to_none=True)
+    for p in c["params"]:
+        p.grad = None  # what zero_grad(set_to_none=True) does, without walking the modules again
     loss.backward()
+    for la in layers:
+        la.optimizer.step()
+    if actor_step and has_targets:  # every layer's Polyak average in one foreach call
+        torch._foreach_lerp_(c["target_params"], c["online_params"], first.target_tau)
     stats = []
     for i, la in enumerate(layers):
-        la.optimizer.step()
-        if actor_step and has_targets:
-            la._polyak()
         st = {"critic_loss": c_loss[i].detach(), "q_mean": q[i].detach().mean(), "target_mean": y[i].mean()}
         if actor_step:
             st["actor_loss"] = a_loss[i].detach()
