@@ -142,7 +142,10 @@ def test_oracle_reaches_98_percent_of_cross_room_goals_on_the_55_maze(name):
     """The acceptance figure (CI runs the 2-pair version above): >= 98% over 50 cross-room pairs,
     walked paths within 1.3x the geodesic optimum (median; smoothing on for rrt)."""
     env, agent, ctx = _world(5)
-    planner = _planner(name, 5, **({"smooth": True} if name == "rrt" else {"n_nodes": 1000}))
+    if name == "prm":  # a denser roadmap than the fast tests use: 1000 of 2000 buffer states (600 nodes gave 0.94)
+        agent = OracleAgent(env, 3, 7, buffer_states=2000, seed=1)
+        ctx = PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g))
+    planner = PLANNERS[name](**{**SETTINGS[5][1][name], **({"smooth": True} if name == "rrt" else {"n_nodes": 1000})}).setup(ctx)
     starts, goals = _pairs(5, 50, seed=2024)
     big = PointMazeEnv(resize_factor=5, num_envs=50, seed=0)
     ex = execute(planner, agent, with_policy_state(big, HierarchicalPolicy(agent)), starts, goals,
