@@ -140,7 +140,7 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = No
     if actor_step and has_targets:  # every layer's Polyak average in one foreach call
         torch._foreach_lerp_(c["target_params"], c["online_params"], first.target_tau)
     stats = []
-    for i, la in enumerate(layers):
+    for i in range(k):
         st = {"critic_loss": c_loss[i].detach(), "q_mean": q[i].detach().mean(), "target_mean": y[i].mean()}
         if actor_step:
             st["actor_loss"] = a_loss[i].detach()
