@@ -104,3 +104,24 @@ def download_run_checkpoint(run_id: str, dst: str | Path, tracking_uri: str | No
     except Exception as e:  # noqa: BLE001 - mlflow raises its own exception types
         raise ValueError(f"{option}={run_id!r} is neither a checkpoint file nor a run in {client.tracking_uri}") from e
     return Path(client.download_artifacts(run_id, name, str(dst)))
+
+
+def resolve_checkpoint(ref: str, dst_dir: str | Path, tracking_uri: str | None = None, option: str = "train.resume",
+                       names: tuple[str, ...] = ("checkpoints/last.pt",)) -> Path:
+    """A checkpoint given as a file path or an MLflow run id (the first of ``names`` the run has,
+    downloaded under ``dst_dir``). ``option`` names the setting in error messages."""
+    if Path(ref).is_file():
+        return Path(ref)
+    if any(sep in ref for sep in ("/", "\\")) or ref.endswith(".pt"):
+        raise FileNotFoundError(f"{option}={ref!r}: no such checkpoint file")
+    import tempfile
+
+    dst = tempfile.mkdtemp(dir=dst_dir)
+    for name in names[:-1]:
+        try:
+            return download_run_checkpoint(ref, dst, tracking_uri, name=name, option=option)
+        except ValueError:  # not a run at all
+            raise
+        except Exception:  # noqa: BLE001 - the run lacks this artifact: try the next
+            continue
+    return download_run_checkpoint(ref, dst, tracking_uri, name=names[-1], option=option)

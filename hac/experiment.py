@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
-from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
+from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from hac.checkpoint import load_checkpoint
 from hac.config import validate
 from hac.evaluation import make_test_pairs
@@ -24,14 +23,6 @@ from hac.factory import (
     with_policy_state,
 )
 from hac.training import Trainer, TrainResult
-
-
-def _resume_path(resume: str, tracking_uri: str | None, out_dir: Path) -> Path:
-    if Path(resume).is_file():
-        return Path(resume)
-    if any(sep in resume for sep in ("/", "\\")) or resume.endswith(".pt"):
-        raise FileNotFoundError(f"train.resume={resume!r}: no such checkpoint file")
-    return download_run_checkpoint(resume, tempfile.mkdtemp(dir=out_dir), tracking_uri)
 
 
 def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
@@ -51,7 +42,7 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
     resume_state, resume_path = None, None
     if t.resume is not None:
         tmp_uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
-        resume_path = _resume_path(str(t.resume), tmp_uri, out_dir)
+        resume_path = resolve_checkpoint(str(t.resume), out_dir, tmp_uri)
         resume_state = load_checkpoint(resume_path, map_location=cfg.device)
 
     resolved = OmegaConf.to_container(cfg, resolve=True)

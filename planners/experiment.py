@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from pathlib import Path
 
@@ -11,7 +10,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
-from analysis.tracking import MlflowTracker, NullTracker, download_run_checkpoint
+from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from envs.grid_maze import is_free, room_labels
 from envs.oracle import OracleAgent
 from hac.checkpoint import load_checkpoint
@@ -35,20 +34,6 @@ def make_planner(p: DictConfig) -> Planner:
     return PLANNERS[p.name](**kwargs)
 
 
-def _checkpoint_path(ref: str, tracking_uri: str | None, out_dir: Path) -> Path:
-    if Path(ref).is_file():
-        return Path(ref)
-    if any(sep in ref for sep in ("/", "\\")) or ref.endswith(".pt"):
-        raise FileNotFoundError(f"checkpoint={ref!r}: no such checkpoint file")
-    dst = tempfile.mkdtemp(dir=out_dir)
-    try:
-        return download_run_checkpoint(ref, dst, tracking_uri, name="checkpoints/best.pt", option="checkpoint")
-    except ValueError:
-        raise
-    except Exception:  # noqa: BLE001 - a run without best.pt (never evaluated) still has last.pt
-        return download_run_checkpoint(ref, dst, tracking_uri, option="checkpoint")
-
-
 def load_agent(cfg: DictConfig, out_dir: Path):
     """The agent and the config of its env: the oracle (``agent=oracle``) or a trained checkpoint
     (whose own saved config gives env, layers and agent)."""
@@ -66,7 +51,7 @@ def load_agent(cfg: DictConfig, out_dir: Path):
     if cfg.checkpoint is None:
         raise EvalConfigError("give checkpoint=<file or MLflow run id> of a trained agent, or evaluate agent=oracle")
     uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
-    path = _checkpoint_path(str(cfg.checkpoint), uri, out_dir)
+    path = resolve_checkpoint(str(cfg.checkpoint), out_dir, uri, "checkpoint", ("checkpoints/best.pt", "checkpoints/last.pt"))
     state = load_checkpoint(path, map_location=cfg.device)
     run_cfg = OmegaConf.create(state["config"])
     run_cfg.device = cfg.device
