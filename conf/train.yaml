@@ -1,8 +1,8 @@
 # python train.py [env=four_rooms] [layers=3] [seed=0] [train.total_steps=...]
 defaults:
   - _self_
-  - env: four_rooms
   - agent: hac
+  - env: four_rooms   # after agent: an env may set the agent values it needs (the ant's H)
   - logger: mlflow
   - viz: none
   - optional debug: null
@@ -16,6 +16,7 @@ num_threads: 1       # torch threads: small MLPs run fastest on one
 train:
   total_steps: 400_000       # env steps (64 envs reach 90% on FourRooms at 250k-300k, ~2-2.5 min)
   num_envs: 64               # parallel envs in the batched env (more envs: more upper-layer data per update)
+  collector: sync            # sync: in this process, bit-reproducible; async: a worker process collects while this one updates (faster on 2+ cores)
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)

@@ -97,6 +97,11 @@ class PointMazeEnv(EnvBase):
     def sample_free(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         return sample_free(self.walls, n, generator or self.rng).to(self.device)
 
+    def sample_pairs(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``n`` (start, goal) pairs, both uniform over free space: ``(n, 2), (n, 2)``."""
+        g = generator or self.rng
+        return self.sample_free(n, g), self.sample_free(n, g)
+
     def queue_reset(self, start: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> None:
         """Use these ``(num_envs, 2)`` starts / goals at the next reset (then sample again).
 

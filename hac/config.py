@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 from omegaconf import DictConfig, ListConfig
 
-from envs.registry import ENVS
+from envs.ant_maze import PAIRS
+from envs.registry import ENVS, KIND
 from hac.transitions import STRATEGIES
 
 ALGOS = ("ddpg", "td3")
@@ -35,11 +36,21 @@ def validate(cfg: DictConfig) -> None:
 
     e = cfg.env
     _require(e.name in ENVS, f"unknown env {e.name!r}: pick one of {sorted(ENVS)} (env=<name>)")
-    _require(_is_int(e.resize_factor) and e.resize_factor >= 1, f"env.resize_factor must be an integer >= 1, got {e.resize_factor!r}")
     _require(e.goal_threshold > 0, f"env.goal_threshold must be > 0, got {e.goal_threshold!r}")
     _require(e.max_steps is None or (_is_int(e.max_steps) and e.max_steps >= 1),
              f"env.max_steps must be null or an integer >= 1, got {e.max_steps!r}")
-    _require(e.action_noise >= 0, f"env.action_noise must be >= 0, got {e.action_noise!r}")
+    if KIND[e.name] == "point":
+        _require(_is_int(e.resize_factor) and e.resize_factor >= 1, f"env.resize_factor must be an integer >= 1, got {e.resize_factor!r}")
+        _require(e.action_noise >= 0, f"env.action_noise must be >= 0, got {e.action_noise!r}")
+    else:
+        _require(e.max_steps is not None, "env.max_steps must be set for the ant (actions per episode)")
+        _require(_is_int(e.frame_skip) and e.frame_skip >= 1, f"env.frame_skip must be an integer >= 1, got {e.frame_skip!r}")
+        thr = list(e.subgoal_threshold)
+        _require(len(thr) == 5 and all(x > 0 for x in thr),
+                 f"env.subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {thr!r}")
+        _require(e.pairs in PAIRS, f"env.pairs must be one of {PAIRS}, got {e.pairs!r}")
+        _require(e.max_speed > 0, f"env.max_speed must be > 0 (m/s), got {e.max_speed!r}")
+        _require(cfg.viz.backend == "none", f"viz={cfg.viz.backend} draws point mazes only so far: use viz=none with env={e.name}")
 
     a = cfg.agent
     _require(_is_int(a.H) and a.H >= 1, f"agent.H must be an integer >= 1, got {a.H!r}")
@@ -81,5 +92,6 @@ def validate(cfg: DictConfig) -> None:
              f"train.steps_per_batch must be null or an integer >= 1, got {t.steps_per_batch!r}")
     _require(t.stop_success is None or 0 < t.stop_success <= 1, f"train.stop_success must be null or in (0, 1], got {t.stop_success!r}")
     _require(t.max_wall_time is None or t.max_wall_time > 0, f"train.max_wall_time must be null or > 0 seconds, got {t.max_wall_time!r}")
+    _require(t.collector in ("sync", "async"), f"train.collector must be sync or async, got {t.collector!r}")
     _require(isinstance(t.stacked_updates, bool), f"train.stacked_updates must be true or false, got {t.stacked_updates!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")

@@ -17,10 +17,10 @@ class EvalResult(NamedTuple):
     steps: torch.Tensor  # (N,) steps taken (the limit where the goal was missed)
 
 
-def make_test_pairs(sample_free, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``n`` seeded (start, goal) pairs drawn uniformly over free space: ``(n, 2), (n, 2)``."""
-    g = torch.Generator().manual_seed(seed)
-    return sample_free(n, g), sample_free(n, g)
+def make_test_pairs(sample_pairs, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` seeded (start, goal) pairs in G, ``(n, dim G), (n, dim G)``, drawn by the env's
+    ``sample_pairs(n, generator)`` (the point maze: both uniform over free space)."""
+    return sample_pairs(n, torch.Generator().manual_seed(seed))
 
 
 @torch.no_grad()

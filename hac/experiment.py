@@ -15,6 +15,7 @@ from hac.evaluation import make_test_pairs
 from hac.factory import (
     episode_limit,
     make_agent,
+    make_collector_factory,
     make_env,
     make_hindsight_goals,
     make_policy,
@@ -37,7 +38,7 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
     eval_env_base = make_env(cfg, t.eval_episodes, cfg.seed + 7)
     agent = make_agent(cfg, env.spaces, cfg.seed)
     policy = make_policy(cfg, agent, cfg.seed)
-    starts, goals = make_test_pairs(eval_env_base.sample_free, t.eval_episodes, t.eval_seed)
+    starts, goals = make_test_pairs(eval_env_base.sample_pairs, t.eval_episodes, t.eval_seed)
 
     resume_state, resume_path = None, None
     if t.resume is not None:
@@ -59,9 +60,10 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
         generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
         generators.update({f"buffer{la.index}": la.generator for la in agent.layers})
         trainer = Trainer(
-            agent=agent, policy=policy, train_env=with_policy_state(env, policy),
+            agent=agent, policy=policy,
+            make_collector=make_collector_factory(cfg, env, policy, t.num_envs * (t.steps_per_batch or limit)),
             eval_env=with_policy_state(eval_env_base, policy), test_starts=starts, test_goals=goals,
-            her=make_hindsight_goals(cfg), total_steps=t.total_steps, steps_per_batch=t.steps_per_batch or limit,
+            her=make_hindsight_goals(cfg), total_steps=t.total_steps,
             learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg), eval_every=t.eval_every,
             checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
             generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,

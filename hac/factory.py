@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import Compose, InitTracker, TensorDictPrimer, TransformedEnv
 
 from envs.registry import ENVS
@@ -26,10 +28,7 @@ def updates_per_layer(cfg: DictConfig) -> list[int]:
 
 
 def make_env(cfg: DictConfig, num_envs: int, seed: int):
-    e = cfg.env
-    return ENVS[e.name](map=e.map, resize_factor=e.resize_factor, num_envs=num_envs, max_steps=episode_limit(cfg),
-                        goal_threshold=e.goal_threshold, n_substeps=e.n_substeps, action_noise=e.action_noise,
-                        seed=seed, device=cfg.device)
+    return ENVS[cfg.env.name](cfg.env, num_envs=num_envs, max_steps=episode_limit(cfg), seed=seed, device=cfg.device)
 
 
 def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
@@ -62,6 +61,59 @@ def make_hindsight_goals(cfg: DictConfig) -> HindsightGoals:
 def with_policy_state(env, policy: HierarchicalPolicy) -> TransformedEnv:
     """The env plus ``is_init`` and the policy's carried per-layer state (reset to zeros)."""
     return TransformedEnv(env, Compose(InitTracker(), TensorDictPrimer(policy.state_spec(env.batch_size))))
+
+
+def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, frames_per_batch: int):
+    """``start_step -> collector`` for ``train.collector``.
+
+    ``sync``: TorchRL's ``Collector`` over ``env`` in this process, with ``policy`` itself (runs are
+    bit-reproducible and resume bit-identically). ``async``: a ``MultiAsyncCollector`` whose one
+    worker process builds its own env and acting copy of the hierarchy from the config, steps them
+    while this process runs the updates, and receives the new weights through shared memory after
+    each batch (``update_policy_weights_``). HAC is off-policy: the data is at most one batch stale.
+    The worker's env and exploration streams are seeded from ``seed`` and the start step (a resumed
+    run draws new ones), so async runs depend on timing and are not bit-reproducible.
+    """
+    kind = cfg.train.collector
+    if kind == "sync":
+        def make_sync(start_step: int):
+            from torchrl.collectors import Collector
+
+            return Collector(with_policy_state(env, policy), policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                             reset_at_each_iter=True, auto_register_policy_transforms=False)
+        return make_sync
+    if kind != "async":
+        raise ValueError(f"train.collector must be 'sync' or 'async', got {kind!r}")
+    plain = OmegaConf.to_container(cfg, resolve=True)
+
+    def make_async(start_step: int):
+        from torchrl.collectors import MultiAsyncCollector
+        from torchrl.weight_update import SharedMemWeightSyncScheme
+
+        seed = int(cfg.seed) + 1_000 + int(start_step)
+        return MultiAsyncCollector(
+            [functools.partial(_worker_env, plain, env.batch_size.numel(), seed)], policy=policy,
+            policy_factory=[functools.partial(_worker_policy, plain, seed)],
+            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+            frames_per_batch=frames_per_batch, total_frames=-1, reset_at_each_iter=True,
+            num_threads=int(cfg.num_threads))
+    return make_async
+
+
+def _worker_policy(plain: dict, seed: int) -> HierarchicalPolicy:
+    """The async collector worker's acting hierarchy (its weights come from the trainer's)."""
+    cfg = OmegaConf.create(plain)
+    torch.set_num_threads(int(cfg.num_threads))
+    spaces = make_env(cfg, 1, seed).spaces
+    return make_policy(cfg, make_agent(cfg, spaces, seed), seed)
+
+
+def _worker_env(plain: dict, num_envs: int, seed: int) -> TransformedEnv:
+    """The async collector worker's batched env, carrying the policy state."""
+    cfg = OmegaConf.create(plain)
+    torch.set_num_threads(int(cfg.num_threads))
+    env = make_env(cfg, num_envs, seed)
+    return with_policy_state(env, make_policy(cfg, make_agent(cfg, env.spaces, seed), seed))
 
 
 def default_qmap_goal(env) -> torch.Tensor:

@@ -35,3 +35,4 @@ T_ACTION = "action"
 T_REWARD = "reward"
 T_NEXT_STATE = "next_state"
 T_DONE = "done"  # terminal: no bootstrapping (goal reached, or subgoal-test penalty)
+TRANSITION_KEYS = (T_STATE, T_GOAL, T_ACTION, T_REWARD, T_NEXT_STATE, T_DONE)

@@ -10,6 +10,7 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs.spaces import Box
+from hac.keys import TRANSITION_KEYS
 from hac.loss import LossConfig, actor_loss, critic_loss
 from hac.networks import Actor, BoundedCritic
 
@@ -65,9 +66,8 @@ class HACLayer(nn.Module):
         )
         self.policy_delay = policy_delay
         self.generator = generator
-        self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(buffer_size, device=device), batch_size=batch_size, generator=generator
-        )
+        self.batch_size = batch_size
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer_size, device=device), generator=generator)
         self.n_updates = 0
 
     def pi(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
@@ -90,7 +90,7 @@ class HACLayer(nn.Module):
         Returns tensors of the step's statistics. ``batch``: use it instead of sampling one.
         """
         if batch is None:
-            batch = self.buffer.sample()
+            batch = self.buffer.sample(self.batch_size)
         t_actor = self.target_actor if self.target_tau is not None else self.actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
         # TD3's target noise comes from torch's global RNG (seeded at start): the buffer's generator is CPU
@@ -114,6 +114,12 @@ class HACLayer(nn.Module):
     def _polyak(self) -> None:
         for net, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
             torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), self.target_tau)
+
+    def sample_batches(self, n: int) -> TensorDict:
+        """``n`` training batches at once, ``(n, batch_size)``: one draw from the buffer instead of
+        ``n`` (uniform with replacement, so the same distribution as ``n`` separate draws)."""
+        flat = self.buffer.sample(n * self.batch_size).select(*TRANSITION_KEYS)
+        return flat.reshape(n, self.batch_size)
 
     def add(self, transitions: TensorDict) -> None:
         if transitions.numel() > 0:

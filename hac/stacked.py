@@ -10,7 +10,7 @@ same mathematics: each layer's loss, gradient and optimiser step are exactly tho
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 
 from hac import keys
 from hac.layer import HACLayer
@@ -74,17 +74,19 @@ def can_stack(layers: list[HACLayer]) -> bool:
             and same(lambda la: [tuple(w.shape) for w in la.actor.net.weights])
             and same(lambda la: [tuple(w.shape) for w in la.critic.net.weights])
             and same(lambda la: (la.actor.features.freqs.numel(), la.critic.features.freqs.numel()))
-            and same(lambda la: (la.H, la.loss_cfg, la.target_tau is None, la.policy_delay, la.buffer._batch_size)))
+            and same(lambda la: (la.H, la.loss_cfg, la.target_tau is None, la.policy_delay, la.batch_size)))
 
 
-def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | None = None) -> list[dict[str, torch.Tensor]]:
-    """``HACLayer.update`` for all layers in one pass (see the module docstring); ``can_stack`` must hold."""
+def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | TensorDict | None = None) -> list[dict[str, torch.Tensor]]:
+    """``HACLayer.update`` for all layers in one pass (see the module docstring); ``can_stack`` must hold.
+
+    ``batches``: one batch per layer (a list, or already stacked as ``(k, batch_size)``); None samples them."""
     k, first = len(layers), layers[0]
     cfg, H = first.loss_cfg, first.H
     n = first.critic.net.n
     if batches is None:
-        batches = [la.buffer.sample() for la in layers]
-    b = torch.stack(batches)  # (k, B)
+        batches = [la.buffer.sample(la.batch_size) for la in layers]
+    b = batches if isinstance(batches, TensorDictBase) else torch.stack(batches)  # (k, B)
     s, g, a, s2 = b[keys.T_STATE], b[keys.T_GOAL], b[keys.T_ACTION], b[keys.T_NEXT_STATE]
     has_targets = first.target_tau is not None
     actors = [la.actor for la in layers]

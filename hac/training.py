@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
-from torchrl.collectors import Collector
+from torchrl.collectors import MultiCollector
 from tqdm.auto import tqdm
 
 from hac.agent import HACAgent
@@ -37,23 +37,24 @@ class TrainResult(NamedTuple):
 class Trainer:
     """Runs training; every argument is explicit (the entry point reads the config).
 
-    ``make_collector_env`` / ``eval_env`` are TransformedEnvs carrying the policy state;
+    ``make_collector(start_step)`` builds the TorchRL collector of ``policy`` over the training envs
+    (``hac.factory.make_collector_factory``); ``eval_env`` is a TransformedEnv carrying the policy state;
     ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair);
     ``updates_per_batch[i]`` is layer i's number of gradient steps after each collected batch;
     ``stacked_updates`` runs them for all layers at once where the layers allow (``hac.stacked``).
     """
 
-    def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, train_env, eval_env,
+    def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, make_collector: Callable[[int], Any], eval_env,
                  test_starts: torch.Tensor, test_goals: torch.Tensor, her: HindsightGoals,
-                 total_steps: int, steps_per_batch: int, learning_starts: int, updates_per_batch: list[int],
+                 total_steps: int, learning_starts: int, updates_per_batch: list[int],
                  eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
                  stop_success: float | None = None, max_wall_time: float | None = None, stacked_updates: bool = True,
                  save_buffers: bool = False, progress: bool = True,
                  on_eval: Callable[[CurvePoint], None] | None = None, viz=None):
-        self.agent, self.policy, self.train_env, self.eval_env = agent, policy, train_env, eval_env
+        self.agent, self.policy, self.make_collector, self.eval_env = agent, policy, make_collector, eval_env
         self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
-        self.total_steps, self.steps_per_batch = total_steps, steps_per_batch
+        self.total_steps = total_steps
         self.learning_starts, self.updates_per_batch = learning_starts, updates_per_batch
         self.eval_every, self.checkpoint_every, self.episode_limit = eval_every, checkpoint_every, episode_limit
         self.out_dir = Path(out_dir)
@@ -119,25 +120,29 @@ class Trainer:
         layers = list(self.agent.layers)
         counts = set(self.updates_per_batch)
         if (self.stacked_updates and len(counts) == 1 and can_stack(layers)
-                and all(len(la.buffer) >= la.buffer._batch_size for la in layers)):
-            steps = [stacked_update(layers) for _ in range(counts.pop())]
+                and all(len(la.buffer) >= la.batch_size for la in layers)):
+            n = counts.pop()
+            batches = torch.stack([la.sample_batches(n) for la in layers], 1)  # (n, k, B): one draw per layer
+            steps = [stacked_update(layers, batches[j]) for j in range(n)]
             return {f"layer{la.index}/{name}": float(torch.stack([st[la.index][name] for st in steps if name in st[la.index]]).mean())
                     for la in layers for name in steps[0][la.index]} if steps else {}
         metrics = {}
         for la in self.agent.layers:
             n = self.updates_per_batch[la.index]
-            if n == 0 or len(la.buffer) < la.buffer._batch_size:
+            if n == 0 or len(la.buffer) < la.batch_size:
                 continue
-            stats = [la.update() for _ in range(n)]
+            batches = la.sample_batches(n)
+            stats = [la.update(batches[j]) for j in range(n)]
             for name in stats[0]:
                 vals = [s[name] for s in stats if name in s]
                 metrics[f"layer{la.index}/{name}"] = float(torch.stack(vals).mean())
         return metrics
 
     def run(self) -> TrainResult:
-        n_envs = self.train_env.batch_size.numel()
-        collector = Collector(self.train_env, self.policy, frames_per_batch=n_envs * self.steps_per_batch,
-                              total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False)
+        t_start = time.perf_counter()
+        collector = self.make_collector(self.env_steps)
+        remote = isinstance(collector, MultiCollector)  # its worker acts with a copy of the weights
+        self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
         bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
                    dynamic_ncols=True)
         success = self.curve[-1].success if self.curve else float("nan")
@@ -155,6 +160,8 @@ class Trainer:
                 new_steps = frames.numel()
                 self.env_steps += new_steps
                 metrics = self._update() if self.env_steps >= self.learning_starts else {}
+                if remote and metrics:
+                    collector.update_policy_weights_()
                 now = time.perf_counter()
                 self.wall_time += now - t_last
                 metrics.update({"perf/env_steps_per_s": new_steps / max(now - t_last, 1e-9),

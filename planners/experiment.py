@@ -13,6 +13,7 @@ from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from envs.grid_maze import is_free, room_labels
 from envs.oracle import OracleAgent
+from envs.registry import KIND
 from hac.checkpoint import load_checkpoint
 from hac.evaluation import make_test_pairs
 from hac.factory import episode_limit, make_agent, make_env, with_policy_state
@@ -55,6 +56,8 @@ def load_agent(cfg: DictConfig, out_dir: Path):
     state = load_checkpoint(path, map_location=cfg.device)
     run_cfg = OmegaConf.create(state["config"])
     run_cfg.device = cfg.device
+    if KIND.get(run_cfg.env.name) != "point":
+        raise EvalConfigError(f"the planners run on point mazes so far; {path} was trained on env={run_cfg.env.name}")
     env = make_env(run_cfg, 1, cfg.seed)
     agent = make_agent(run_cfg, env.spaces, int(run_cfg.seed))
     agent.load_state_dict(state["agent"])
@@ -66,7 +69,7 @@ def load_agent(cfg: DictConfig, out_dir: Path):
 
 def query_pairs(cfg: DictConfig, run_cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
     if cfg.pairs == "uniform":
-        return make_test_pairs(env.sample_free, cfg.episodes, cfg.pair_seed)
+        return make_test_pairs(env.sample_pairs, cfg.episodes, cfg.pair_seed)
     if cfg.pairs == "cross_room":
         labels = room_labels(list(run_cfg.env.map), int(run_cfg.env.resize_factor))
         return cross_room_pairs(env.sample_free, labels, cfg.episodes, cfg.pair_seed)

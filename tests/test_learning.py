@@ -21,7 +21,7 @@ def _untrained_success(cfg):
     env = make_env(cfg, cfg.train.eval_episodes, cfg.seed + 7)
     agent = make_agent(cfg, env.spaces, cfg.seed)
     policy = make_policy(cfg, agent, cfg.seed)
-    starts, goals = make_test_pairs(env.sample_free, cfg.train.eval_episodes, cfg.train.eval_seed)
+    starts, goals = make_test_pairs(env.sample_pairs, cfg.train.eval_episodes, cfg.train.eval_seed)
     limit = cfg.agent.H ** cfg.layers
     return run_test_episodes(policy, with_policy_state(env, policy), starts, goals, limit).success_rate
 

@@ -1,0 +1,82 @@
+"""Benchmark (not CI): train HAC on the MuJoCo ant and report its test-success curve.
+
+    python bench/train_ant.py [--out-dir outputs/ant_four_rooms] [--json bench/results/train_ant.json] [hydra overrides ...]
+    python bench/train_ant.py --report-only [--out-dir ...]     # JSON from the run's last checkpoint
+
+Defaults to ``env=ant layers=3`` (give ``env=ant_reacher`` etc. as overrides). The run lives in
+``--out-dir`` and is tracked in MLflow like any ``train.py`` run; if the folder already holds
+``checkpoints/last.pt`` the run resumes from it, so a run cut short is continued by running the
+same command again. Writes JSON: env steps, wall time, env steps/s (with updates), the
+test-success curve, and the wall time / env steps at which test success first reached 50%, 80%
+and 90%. The JSON is also written from the checkpoint with ``--report-only`` (e.g. while the run
+is still going, from its last checkpoint).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from hac.checkpoint import load_checkpoint  # noqa: E402
+from hac.experiment import train_from_config  # noqa: E402
+
+LEVELS = (0.5, 0.8, 0.9)
+
+
+def report(state: dict, overrides: list[str]) -> dict:
+    curve = [{"env_steps": s, "wall_time": round(w, 1), "success": x} for s, w, x in state["curve"]]
+    c = state["counters"]
+    first = {}
+    for lv in LEVELS:
+        hit = next((p for p in curve if p["success"] >= lv), None)
+        first[f"{int(lv * 100)}%"] = None if hit is None else {"wall_time": hit["wall_time"], "env_steps": hit["env_steps"]}
+    cfg = state["config"]
+    return {
+        "overrides": overrides,
+        "env": cfg["env"]["name"], "layers": cfg["layers"], "H": cfg["agent"]["H"],
+        "env_steps": c["env_steps"], "wall_time": round(c["wall_time"], 1),
+        "env_steps_per_s": round(c["env_steps"] / max(c["wall_time"], 1e-9), 1),
+        "best_success": c["best_success"], "first_reach": first, "curve": curve,
+        "run_id": state.get("run_id"), "config": cfg,
+        "machine": {"python": platform.python_version(), "processor": platform.processor(), "cpus": __import__("os").cpu_count()},
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out-dir", default=str(ROOT / "outputs" / "ant_four_rooms"))
+    ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "train_ant.json"))
+    ap.add_argument("--report-only", action="store_true", help="write the JSON from the run's last checkpoint")
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. env=ant_reacher train.total_steps=1000000")
+    args = ap.parse_args()
+    out = Path(args.out_dir)
+    last = out / "checkpoints" / "last.pt"
+    overrides = ["env=ant", "layers=3", *args.overrides]
+    if not args.report_only:
+        extra = [f"train.resume={last}"] if last.exists() else []
+        run_name = f"logger.run_name={out.name}" if not any(o.startswith("logger.run_name") for o in overrides) else None
+        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+            cfg = compose("train", overrides=[*overrides, *([run_name] if run_name else []), *extra])
+        res = train_from_config(cfg, out)
+        last = res.last_checkpoint
+    if not last.exists():
+        raise SystemExit(f"no checkpoint at {last}: train first (run without --report-only)")
+    rep = report(load_checkpoint(last), overrides)
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(args.json).with_suffix(".tmp")
+    tmp.write_text(json.dumps(rep, indent=1))
+    tmp.replace(args.json)
+    print(json.dumps({k: v for k, v in rep.items() if k not in ("curve", "config")}))
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,36 @@
+# @package _global_
+# HAC's ant four rooms (paper VI-B): MuJoCo ants (gymnasium-robotics' AntMaze model) in a four-rooms
+# maze, python train.py env=ant layers=3. Also sets the agent and training values this task needs.
+env:
+  name: ant
+  # rows top to bottom, '1' wall, '0' free; each cell is 4 m (AntMaze's fixed size)
+  map:
+    - "1111111"
+    - "1001001"
+    - "1000001"
+    - "1101011"
+    - "1000001"
+    - "1001001"
+    - "1111111"
+  max_steps: 500            # actions per episode (50 s)
+  frame_skip: 10            # MuJoCo steps of 0.01 s per action
+  goal_threshold: 0.5       # m, on x and y
+  subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
+  pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere
+  start_margin: 1.0         # m a start keeps from its cell's edges
+  goal_margin: 0.5
+  max_speed: 2.0            # m/s a torso can reach: bounds how far a relative subgoal may lie
+agent:
+  H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 500, 23, 8 for 1-3 layers
+  lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
+  lr_critic: 1.0e-3
+  batch_size: 256
+train:
+  total_steps: 3_000_000
+  num_envs: 16
+  collector: async          # MuJoCo stepping in a worker process while this one updates
+  learning_starts: 8_000
+  updates_per_batch: 600
+  eval_every: 100_000
+  eval_episodes: 50
+  checkpoint_every: 50_000

@@ -1,0 +1,18 @@
+# @package _global_
+# HAC's ant reacher: the same ant in an open 16 m x 16 m arena, starts and goals anywhere.
+# python train.py env=ant_reacher layers=3 (the stepping stone to env=ant).
+defaults:
+  - ant
+  - _self_
+env:
+  name: ant_reacher
+  map:
+    - "111111"
+    - "100001"
+    - "100001"
+    - "100001"
+    - "100001"
+    - "111111"
+  pairs: uniform
+train:
+  total_steps: 1_500_000

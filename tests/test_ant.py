@@ -1,0 +1,153 @@
+"""The MuJoCo ant envs (env=ant, env=ant_reacher): geometry, mappings, rewards, flips, resets, a smoke run."""
+
+import math
+
+import mujoco
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from torchrl.envs.utils import check_env_specs
+
+from envs.ant_maze import ANT_FOUR_ROOMS, CELL, AntMazeEnv, flipped
+from hac import horizon_for, keys
+from hac.checkpoint import load_checkpoint
+from hac.experiment import train_from_config
+
+
+@pytest.fixture(scope="module")
+def env():
+    return AntMazeEnv(num_envs=3, max_steps=5, seed=0)
+
+
+@pytest.mark.parametrize("maze", ["four_rooms", "open"])
+def test_specs(maze):
+    check_env_specs(AntMazeEnv(maze, num_envs=2, max_steps=20, pairs="uniform", seed=0))
+
+
+def test_cells_and_walls_match_antmaze(env):
+    from gymnasium_robotics.envs.maze.maze_v4 import Maze
+
+    maze = Maze([[int(c) for c in row] for row in ANT_FOUR_ROOMS], CELL, 0.5)
+    for r, c in [(1, 1), (2, 3), (5, 5), (3, 2)]:
+        ours = env.cell_to_xy(torch.tensor([r + 0.5, c + 0.5]))
+        assert ours.tolist() == pytest.approx(maze.cell_rowcol_to_xy([r, c]).tolist())
+        assert env.xy_to_cell(ours).tolist() == pytest.approx([r + 0.5, c + 0.5])
+    # one box per wall cell, centred on that cell
+    blocks = {env.model.geom(i).name: env.model.geom_pos[i, :2] for i in range(env.model.ngeom)
+              if env.model.geom(i).name.startswith("block_")}
+    walls = torch.nonzero(env.walls).tolist()
+    assert len(blocks) == len(walls) == sum(row.count("1") for row in ANT_FOUR_ROOMS)
+    for r, c in walls:
+        assert blocks[f"block_{r}_{c}"].tolist() == pytest.approx(env.cell_to_xy(torch.tensor([r + 0.5, c + 0.5])).tolist())
+
+
+def test_space_mappings(env):
+    sp = env.spaces
+    g = torch.tensor([[-8.0, 8.0], [1.5, -2.0]])
+    s = sp.f_goal_to_state(g)
+    assert s.shape == (2, 29)
+    assert torch.equal(sp.f_state_to_goal(s), g)
+    assert torch.allclose(s[:, 2:15], torch.tensor(env.standing_qpos[2:], dtype=torch.float32).expand(2, 13))
+    assert torch.equal(s[:, 15:], torch.zeros(2, 14))  # at rest
+    v = sp.f_goal_to_subgoal(g)
+    assert torch.equal(sp.f_subgoal_to_goal(v), g)
+    assert v[:, 2].tolist() == pytest.approx([env.standing_qpos[2]] * 2) and torch.equal(v[:, 3:], torch.zeros(2, 2))
+    state = torch.arange(29.0).unsqueeze(0)  # x, y, z = 0, 1, 2; vx, vy = qvel[0:2] = 15, 16
+    assert sp.f_state_to_subgoal(state).tolist() == [[0.0, 1.0, 2.0, 15.0, 16.0]]
+    v = torch.tensor([[1.0, 2.0, 0.6, -0.5, 0.7]])
+    assert torch.allclose(sp.f_state_to_subgoal(sp.f_subgoal_to_state(v)), v)
+    reach = sp.subgoal_reach(8)
+    assert reach[:2].tolist() == pytest.approx([sp.step_reach * 8] * 2)
+    assert torch.equal(reach[2:], (sp.subgoal.high - sp.subgoal.low)[2:])
+
+
+def test_queued_reset_puts_a_standing_ant_there(env):
+    start = torch.tensor([[-8.0, 8.0], [8.0, -8.0], [0.0, 4.0]])  # the last in the top door
+    goal = torch.tensor([[8.0, 8.0], [-8.0, -8.0], [4.0, 0.0]])
+    env.queue_reset(start, goal)
+    td = env.reset()
+    assert torch.equal(td[keys.ACHIEVED_GOAL], start) and torch.equal(td[keys.DESIRED_GOAL], goal)
+    assert torch.allclose(td[keys.OBS][:, 2], torch.full((3,), float(env.standing_qpos[2])))
+    assert torch.equal(td[keys.OBS][:, 15:], torch.zeros(3, 14))
+    with pytest.raises(ValueError, match="inside a wall"):
+        env.queue_reset(torch.tensor([[0.0, 0.0]] * 3))  # the maze's centre is a wall cell
+
+
+def test_sparse_reward_time_limit_and_flip():
+    env = AntMazeEnv(num_envs=3, max_steps=3, goal_threshold=0.5, seed=0)
+    start = torch.tensor([[-8.0, 8.0], [8.0, -8.0], [8.0, 8.0]])
+    env.queue_reset(start, torch.tensor([[-8.0, 8.0], [-8.0, -8.0], [-8.0, -8.0]]))
+    td = env.reset()
+    d = env._data[2]  # turn ant 2 upside down (180 degrees about x), a metre up
+    d.qpos[2], d.qpos[3:7] = 1.0, (0.0, 1.0, 0.0, 0.0)
+    mujoco.mj_forward(env.model, d)
+    nxt = env.step(td.set(keys.ACTION, torch.zeros(3, 8)))["next"]
+    assert nxt[keys.REWARD].squeeze(-1).tolist() == [0.0, -1.0, -1.0]
+    assert nxt[keys.TERMINATED].squeeze(-1).tolist() == [True, False, False]
+    assert nxt[keys.TRUNCATED].squeeze(-1).tolist() == [False, False, True]  # flipped: the episode ends
+    assert nxt[keys.DONE].squeeze(-1).tolist() == [True, False, True]
+    for _ in range(2):
+        nxt = env.step(nxt.set(keys.ACTION, torch.zeros(3, 8)))["next"]
+    assert nxt[keys.TRUNCATED].squeeze(-1).tolist()[1] is True  # time limit
+
+
+def test_flipped_reads_the_torso_up_axis():
+    half = math.sqrt(0.5)
+    q = torch.zeros(4, 15)
+    q[:, 3:7] = torch.tensor([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [half, half, 0, 0], [0.5, 0.5, 0.5, 0.5]])
+    # upright, upside down, on its side (90 degrees: not yet flipped), a 120-degree turn about (1,1,1) (up axis horizontal)
+    assert flipped(q).tolist() == [False, True, False, False]
+    q[3, 3:7] = torch.tensor([0.3, 0.8, 0.5, 0.1]) / torch.tensor([0.3, 0.8, 0.5, 0.1]).norm()
+    assert flipped(q).tolist()[3] is True
+
+
+def test_room_pairs_start_and_goal_in_different_rooms(env):
+    starts, goals = env.sample_pairs(400, torch.Generator().manual_seed(1))
+    room = lambda xy: env.rooms[tuple(env.xy_to_cell(xy).floor().long().T)]  # noqa: E731
+    assert bool(env.is_free(starts).all()) and bool(env.is_free(goals).all())
+    assert bool((room(starts) >= 0).all()) and bool((room(starts) != room(goals)).all())
+    assert set(room(goals).tolist()) == {0, 1, 2, 3}
+    frac = env.xy_to_cell(starts).frac() * CELL  # a start keeps its margin from every cell edge
+    assert bool(((frac >= env.start_margin - 1e-4) & (frac <= CELL - env.start_margin + 1e-4)).all())
+
+
+def test_partial_reset_touches_only_masked_envs(env):
+    td = env.reset()
+    nxt = env.step(td.set(keys.ACTION, torch.ones(3, 8)))["next"]
+    mask = torch.tensor([True, False, True]).unsqueeze(-1)
+    out = env.reset(nxt.clone().set("_reset", mask))
+    assert torch.equal(out[keys.OBS][1], nxt[keys.OBS][1])
+    assert env._steps.tolist() == [0, 1, 0]
+    assert torch.equal(out[keys.OBS][0, 15:], torch.zeros(14))  # a fresh ant is at rest
+
+
+def test_horizon_presets_span_an_episode():
+    assert [horizon_for(500, k) for k in (1, 2, 3)] == [500, 23, 8]
+    assert horizon_for(1000, 3) == 10 and horizon_for(125, 3) == 5
+
+
+@pytest.mark.parametrize("name", ["ant", "ant_reacher"])
+def test_ant_configs_give_h_per_layers(conf_dir, name):
+    for layers, H in ((2, 23), (3, 8)):
+        with initialize_config_dir(conf_dir, version_base="1.3"):
+            cfg = compose("train", overrides=[f"env={name}", f"layers={layers}"])
+        assert cfg.agent.H == H and H**layers >= cfg.env.max_steps
+
+
+def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
+    tiny = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50", "train.steps_per_batch=50",
+            "train.total_steps=400", "train.learning_starts=100", "train.eval_every=400", "train.eval_episodes=2",
+            "train.checkpoint_every=200", "agent.batch_size=32"]
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=tiny)
+    assert cfg.train.collector == "async" and cfg.agent.H == 4  # 4 ** 3 >= 50
+    first = train_from_config(cfg, tmp_path / "a")
+    state = load_checkpoint(first.last_checkpoint)
+    assert state["counters"]["env_steps"] == first.env_steps >= 400
+    assert all(o["n_updates"] > 0 for o in state["optim"])
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=[*tiny, f"train.resume={first.last_checkpoint}", "train.total_steps=600"])
+    res = train_from_config(cfg, tmp_path / "b")
+    assert res.env_steps >= 600
+    resumed = load_checkpoint(res.last_checkpoint)
+    assert resumed["optim"][2]["n_updates"] > state["optim"][2]["n_updates"]
