@@ -64,13 +64,20 @@ def rank_correlation(x: torch.Tensor, y: torch.Tensor) -> float:
 
 
 class QMapProbe:
-    """Fixed goal and grid, evaluated again and again (e.g. at each test run of a training)."""
+    """Fixed goal and grid, evaluated again and again (e.g. at each test run of a training).
 
-    def __init__(self, walls: torch.Tensor, goal: torch.Tensor, geodesic, per_cell: int = 4):
+    The grid covers the maze's cells; ``from_cells`` / ``to_cells`` map (row, col) cell coordinates
+    to G and back (None: G is in cell units, as in the point maze); ``goal`` and ``geodesic`` are in G.
+    ``goal_cells`` is the goal in cell coordinates, for drawing.
+    """
+
+    def __init__(self, walls: torch.Tensor, goal: torch.Tensor, geodesic, per_cell: int = 4, to_cells=None, from_cells=None):
         self.walls, self.goal = walls.cpu(), torch.as_tensor(goal, dtype=torch.float32)
-        if not bool(is_free(self.walls, self.goal.reshape(1, 2)).all()):
+        self.goal_cells = to_cells(self.goal) if to_cells is not None else self.goal
+        if not bool(is_free(self.walls, self.goal_cells.reshape(1, 2)).all()):
             raise ValueError(f"Q-map goal {self.goal.tolist()} is not in free space: pick a goal inside the maze")
-        self.points, self.free, self.R, self.C = grid_points(self.walls, per_cell)
+        cells, self.free, self.R, self.C = grid_points(self.walls, per_cell)
+        self.points = from_cells(cells) if from_cells is not None else cells
         self.per_cell = per_cell
         geo = geodesic(self.points, self.goal.expand_as(self.points)).reshape(self.R, self.C)
         self.geodesic = torch.where(self.free, geo, torch.full_like(geo, float("nan")))
@@ -86,7 +93,7 @@ class QMapProbe:
 
 def qmap_figure(q: torch.Tensor, geodesic: torch.Tensor, goal: torch.Tensor, H: int, per_cell: int,
                 path: str | Path, corr: list[float] | None = None) -> Path:
-    """One panel per layer (fixed range [-H, 0]) plus the geodesic map, goal marked; saved as PNG."""
+    """One panel per layer (fixed range [-H, 0]) plus the geodesic map, goal (in cell coordinates) marked; saved as PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,11 +134,11 @@ def qmap_from_config(cfg, out_dir: str | Path) -> dict:
     agent, run_cfg, source = load_agent(cfg, out_dir)
     env = make_env(run_cfg, 1, cfg.seed)
     goal = torch.tensor(list(cfg.goal), dtype=torch.float32) if cfg.goal is not None else default_qmap_goal(env)
-    probe = QMapProbe(env.walls, goal, env.geodesic, int(cfg.per_cell))
+    probe = QMapProbe(env.walls, goal, env.geodesic, int(cfg.per_cell), env.to_cells, env.from_cells)
     q, corr = probe(agent)
     H = int(run_cfg.agent.H)
-    png = qmap_figure(q, probe.geodesic, goal, H, probe.per_cell, out_dir / "qmaps.png", corr)
-    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, H, probe.per_cell)
+    png = qmap_figure(q, probe.geodesic, probe.goal_cells, H, probe.per_cell, out_dir / "qmaps.png", corr)
+    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, H, probe.per_cell, to_cells=env.to_cells)
     rec.log_geodesic(probe.geodesic)
     rec.log_qmaps(0, q, goal, corr)
     rrd = rec.close()

@@ -3,7 +3,9 @@
 One recording per run, saved while it is written, with a default blueprint so the viewer opens
 on a ready layout: the maze (walls, top layer's Q-map, goal, trees, plans, paths), one tab per
 layer's Q-map, the oracle's geodesic map, and the curves. Drawing coordinates: one unit is one
-Q-map pixel, ``x = col * per_cell``, ``y = row * per_cell``.
+Q-map pixel, ``x = col * per_cell``, ``y = row * per_cell`` in maze-cell units; positions in G are
+mapped to cells by ``to_cells`` first (the identity for the point maze, metres -> cells for the ant:
+its top-down view).
 
 Entity paths: ``maze/walls`` (static), ``maze/geodesic`` (static), ``maze/qmap/layer_{i}``,
 ``maze/goal``, ``metrics/<name>``, and per evaluated episode ``episodes/{e}/tree/edges``,
@@ -42,8 +44,9 @@ class RerunRecorder:
     """Writes one ``.rrd`` (see the module docstring). ``recording_id``: the MLflow run id, if any."""
 
     def __init__(self, path: str | Path, walls: torch.Tensor, k: int, H: int, per_cell: int = 4,
-                 recording_id: str | None = None, app_id: str = "hac_rrt"):
+                 recording_id: str | None = None, app_id: str = "hac_rrt", to_cells=None):
         self.path, self.k, self.H, self.pc = Path(path), k, H, per_cell
+        self.to_cells = to_cells
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
         self.rec.save(str(self.path), default_blueprint=make_blueprint(k))
@@ -54,8 +57,9 @@ class RerunRecorder:
         self._plan_step = 0
 
     def xy(self, pts: torch.Tensor) -> np.ndarray:
-        """Maze positions ``(..., 2)`` (row, col) -> drawing coordinates (x, y)."""
-        p = pts.detach().cpu().float().numpy()
+        """Positions in G ``(..., 2)`` -> drawing coordinates (x, y)."""
+        pts = pts.detach().cpu().float()
+        p = (self.to_cells(pts) if self.to_cells is not None else pts).numpy()
         return (p[..., ::-1] * self.pc).astype(np.float32)
 
     # training ----------------------------------------------------------------------------------

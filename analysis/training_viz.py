@@ -35,5 +35,5 @@ class TrainingViz:
         tracker.log_artifact(path)
         if self._last is not None:
             q, corr = self._last
-            png = qmap_figure(q, self.probe.geodesic, self.probe.goal, self.H, self.probe.per_cell, self.out_dir / "qmaps.png", corr)
+            png = qmap_figure(q, self.probe.geodesic, self.probe.goal_cells, self.H, self.probe.per_cell, self.out_dir / "qmaps.png", corr)
             tracker.log_artifact(png)

@@ -26,6 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from envs.geodesic import GeodesicDistance
 from envs.grid_maze import parse_maze, room_labels
 from envs.spaces import AntSpaces, Box, reached
 from hac import keys
@@ -68,6 +69,16 @@ def flipped(qpos: torch.Tensor) -> torch.Tensor:
     """``(..., 15) -> (...)``: the torso's up axis points below the horizon (quaternion w, x, y, z)."""
     qx, qy = qpos[..., 4], qpos[..., 5]
     return 1 - 2 * (qx**2 + qy**2) < 0
+
+
+class MetricGeodesic:
+    """A cell-unit ``GeodesicDistance`` read in metres: ``(N, 2), (N, 2)`` (x, y) -> ``(N,)``."""
+
+    def __init__(self, geodesic: GeodesicDistance, to_cells, cell: float):
+        self.cells, self.to_cells, self.cell = geodesic, to_cells, cell
+
+    def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return self.cells(self.to_cells(a.cpu().float()), self.to_cells(b.cpu().float())) * self.cell
 
 
 class AntMazeEnv(EnvBase):
@@ -113,6 +124,7 @@ class AntMazeEnv(EnvBase):
         self.rows = list(maze)
         self.walls = parse_maze(self.rows)  # (n_rows, n_cols) bool, on the CPU
         self.rooms = room_labels(self.rows)
+        self._geodesic: MetricGeodesic | None = None
         if pairs == "rooms" and int(self.rooms.max()) < 1:
             raise ValueError("pairs='rooms' needs a maze with at least two rooms; use pairs='uniform'")
         # not "self.frame_skip": TorchRL wraps an env with that attribute in a step-repeating transform
@@ -143,6 +155,16 @@ class AntMazeEnv(EnvBase):
         """``(..., 2)`` (x, y) m -> ``(..., 2)`` (row, col) cell coordinates, the inverse of ``cell_to_xy``."""
         n_rows, n_cols = self.walls.shape
         return torch.stack([(n_rows * CELL / 2 - xy[..., 1]) / CELL, (xy[..., 0] + n_cols * CELL / 2) / CELL], -1)
+
+    to_cells = xy_to_cell  # the names the Q-maps and recordings use (G -> cells, cells -> G)
+    from_cells = cell_to_xy
+
+    @property
+    def geodesic(self) -> MetricGeodesic:
+        """Shortest-path distance (m) between positions (x, y) around the wall cells (built on first use)."""
+        if self._geodesic is None:
+            self._geodesic = MetricGeodesic(GeodesicDistance(self.walls), self.xy_to_cell, CELL)
+        return self._geodesic
 
     def is_free(self, xy: torch.Tensor) -> torch.Tensor:
         """``(..., 2) -> (...)``: the position lies in a free cell."""

@@ -94,6 +94,14 @@ class PointMazeEnv(EnvBase):
             self._geodesic = GeodesicDistance(self.walls.cpu())
         return self._geodesic
 
+    def to_cells(self, g: torch.Tensor) -> torch.Tensor:
+        """Positions in G -> (row, col) cell coordinates: the same here (drawing, Q-map grids)."""
+        return g
+
+    def from_cells(self, c: torch.Tensor) -> torch.Tensor:
+        """(row, col) cell coordinates -> positions in G: the same here."""
+        return c
+
     def sample_free(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         return sample_free(self.walls, n, generator or self.rng).to(self.device)
 

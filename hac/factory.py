@@ -120,7 +120,7 @@ def default_qmap_goal(env) -> torch.Tensor:
     """A fixed Q-map goal: the centre of the free cell farthest (geodesic) from the first free cell."""
     from envs.grid_maze import free_cells
 
-    centres = free_cells(env.walls.cpu()).float() + 0.5
+    centres = env.from_cells(free_cells(env.walls.cpu()).float() + 0.5)
     d = env.geodesic(centres[:1].expand_as(centres), centres)
     return centres[int(torch.argmax(torch.where(torch.isfinite(d), d, -1.0)))]
 
@@ -137,6 +137,7 @@ def make_training_viz(cfg: DictConfig, env, out_dir, run_id: str | None):
     from analysis.training_viz import TrainingViz
 
     goal = torch.tensor(list(v.goal), dtype=torch.float32) if v.goal is not None else default_qmap_goal(env)
-    probe = QMapProbe(env.walls, goal, env.geodesic, v.per_cell)
-    rec = RerunRecorder(f"{out_dir}/recording.rrd", env.walls, int(cfg.layers), int(cfg.agent.H), v.per_cell, recording_id=run_id)
+    probe = QMapProbe(env.walls, goal, env.geodesic, v.per_cell, env.to_cells, env.from_cells)
+    rec = RerunRecorder(f"{out_dir}/recording.rrd", env.walls, int(cfg.layers), int(cfg.agent.H), v.per_cell, recording_id=run_id,
+                        to_cells=env.to_cells)
     return TrainingViz(rec, probe, int(cfg.agent.H), out_dir, v.every)

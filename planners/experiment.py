@@ -56,8 +56,6 @@ def load_agent(cfg: DictConfig, out_dir: Path):
     state = load_checkpoint(path, map_location=cfg.device)
     run_cfg = OmegaConf.create(state["config"])
     run_cfg.device = cfg.device
-    if KIND.get(run_cfg.env.name) != "point":
-        raise EvalConfigError(f"the planners run on point mazes so far; {path} was trained on env={run_cfg.env.name}")
     env = make_env(run_cfg, 1, cfg.seed)
     agent = make_agent(run_cfg, env.spaces, int(run_cfg.seed))
     agent.load_state_dict(state["agent"])
@@ -84,6 +82,8 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     agent, run_cfg, source = load_agent(cfg, out_dir)
+    if KIND.get(run_cfg.env.name) != "point":
+        raise EvalConfigError(f"the planners run on point mazes so far; {source} was trained on env={run_cfg.env.name}")
     tracker = _tracker(cfg, source, run_cfg.env.name)
     try:  # from here on a failure closes the MLflow run as FAILED
         planner = make_planner(cfg.planner)

@@ -121,6 +121,30 @@ def test_partial_reset_touches_only_masked_envs(env):
     assert torch.equal(out[keys.OBS][0, 15:], torch.zeros(14))  # a fresh ant is at rest
 
 
+def test_ant_qmap_is_the_critic_over_the_maze_in_metres(env, conf_dir):
+    from analysis.qmap import QMapProbe, grid_points
+    from hac.factory import make_agent
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant", "layers=3"])
+    torch.manual_seed(0)
+    agent = make_agent(cfg, env.spaces, 0)
+    goal = torch.tensor([8.0, -8.0])  # centre of cell (5, 5), bottom-right room
+    probe = QMapProbe(env.walls, goal, env.geodesic, 2, env.to_cells, env.from_cells)
+    assert probe.goal_cells.tolist() == pytest.approx([5.5, 5.5])
+    q, corr = probe(agent)
+    cells, free, R, C = grid_points(env.walls, 2)
+    assert q.shape == (3, 14, 14) and bool(torch.isnan(q[:, ~free]).all()) and len(corr) == 3
+    with torch.no_grad():  # a standing ant at each grid point, in metres
+        j = int(torch.nonzero(free.reshape(-1))[7])
+        s = env.spaces.f_goal_to_state(env.from_cells(cells[j : j + 1]))
+        ref = agent.Q(1, s, env.spaces.f_goal_to_subgoal(goal)[None], agent.pi(1, s, env.spaces.f_goal_to_subgoal(goal)[None]))
+    assert torch.allclose(q[1].reshape(-1)[j], ref[0], atol=1e-5)
+    # the oracle's map is in metres: 4 m up the same room is 4 m away; the next room is around a wall
+    d = env.geodesic(torch.tensor([[8.0, -4.0], [-8.0, -8.0]]), goal.expand(2, 2))
+    assert d[0].item() == pytest.approx(4.0, abs=1e-4) and d[1].item() > 16.0
+
+
 def test_horizon_presets_span_an_episode():
     assert [horizon_for(500, k) for k in (1, 2, 3)] == [500, 23, 8]
     assert horizon_for(1000, 3) == 10 and horizon_for(125, 3) == 5
@@ -139,9 +163,13 @@ def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
             "train.total_steps=400", "train.learning_starts=100", "train.eval_every=400", "train.eval_episodes=2",
             "train.checkpoint_every=200", "agent.batch_size=32"]
     with initialize_config_dir(conf_dir, version_base="1.3"):
-        cfg = compose("train", overrides=tiny)
+        cfg = compose("train", overrides=[*tiny, "viz=rerun", "viz.per_cell=2"])
     assert cfg.train.collector == "async" and cfg.agent.H == 4  # 4 ** 3 >= 50
     first = train_from_config(cfg, tmp_path / "a")
+    from rerun.chunk import RrdReader
+
+    entities = {str(c.entity_path) for c in RrdReader(str(tmp_path / "a" / "recording.rrd")).stream()}
+    assert {"/maze/walls", "/maze/geodesic", "/maze/qmap/layer_2", "/maze/goal"} <= entities  # the ant's top-down view
     state = load_checkpoint(first.last_checkpoint)
     assert state["counters"]["env_steps"] == first.env_steps >= 400
     assert all(o["n_updates"] > 0 for o in state["optim"])
