@@ -10,7 +10,9 @@ its top-down view).
 Entity paths: ``maze/walls`` (static), ``maze/geodesic`` (static), ``maze/qmap/layer_{i}``,
 ``maze/goal``, ``metrics/<name>``, and per evaluated episode ``episodes/{e}/tree/edges``,
 ``.../tree/nodes``, ``.../rejected``, ``.../roadmap/edges``, ``.../plan``, ``.../path``,
-``.../start``, ``.../goal``. Timelines: ``env_steps`` (training), ``plan_step`` (one tick per new
+``.../start``, ``.../goal``; per recorded test episode of a training ``tests/{e}/path``, ``.../goal``
+and, where the env has 3D walls (the ant), ``world/walls`` (static) and ``tests/{e}/torso3d``.
+Timelines: ``env_steps`` (training), ``plan_step`` (one tick per new
 tree edge or episode event, across an evaluation).
 """
 
@@ -29,14 +31,16 @@ WALL, TREE, REJECTED, PLAN = (90, 90, 90), (120, 170, 255), (255, 120, 60), (255
 OK, FAIL, GOAL = (40, 220, 90), (230, 40, 40), (255, 40, 200)
 
 
-def make_blueprint(k: int) -> rrb.Blueprint:
+def make_blueprint(k: int, three_d: bool = False) -> rrb.Blueprint:
     grow = rrb.VisibleTimeRange("plan_step", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
-    maze = rrb.Spatial2DView(name="maze", origin="/", contents=["maze/walls", f"maze/qmap/layer_{k - 1}", "maze/goal", "episodes/**"],
-                             time_ranges=[grow])
+    maze = rrb.Spatial2DView(name="maze", origin="/", time_ranges=[grow],
+                             contents=["maze/walls", f"maze/qmap/layer_{k - 1}", "maze/goal", "episodes/**",
+                                       "tests/*/path", "tests/*/goal"])
     layers = [rrb.Spatial2DView(name=f"Q layer {i}", origin="/", contents=[f"maze/qmap/layer_{i}", "maze/walls", "maze/goal"])
               for i in range(k)]
     geo = rrb.Spatial2DView(name="geodesic (oracle)", origin="/", contents=["maze/geodesic", "maze/walls", "maze/goal"])
-    return rrb.Blueprint(rrb.Horizontal(rrb.Tabs(maze, *layers, geo), rrb.TimeSeriesView(name="curves", origin="metrics"),
+    extra = [rrb.Spatial3DView(name="torso 3D", origin="/", contents=["world/**", "tests/*/torso3d"])] if three_d else []
+    return rrb.Blueprint(rrb.Horizontal(rrb.Tabs(maze, *layers, geo, *extra), rrb.TimeSeriesView(name="curves", origin="metrics"),
                                         column_shares=[3, 2]), collapse_panels=False)
 
 
@@ -44,17 +48,23 @@ class RerunRecorder:
     """Writes one ``.rrd`` (see the module docstring). ``recording_id``: the MLflow run id, if any."""
 
     def __init__(self, path: str | Path, walls: torch.Tensor, k: int, H: int, per_cell: int = 4,
-                 recording_id: str | None = None, app_id: str = "hac_rrt", to_cells=None):
+                 recording_id: str | None = None, app_id: str = "hac_rrt", to_cells=None, walls_3d=None):
+        """``to_cells``: G -> maze cells (None: G is in cells); ``walls_3d``: ``(centres (n, 3), half
+        sizes (n, 3))`` of the wall boxes in the env's own frame, for a 3D view of torso paths."""
         self.path, self.k, self.H, self.pc = Path(path), k, H, per_cell
         self.to_cells = to_cells
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        self.rec.save(str(self.path), default_blueprint=make_blueprint(k))
+        self.rec.save(str(self.path), default_blueprint=make_blueprint(k, walls_3d is not None))
+        if walls_3d is not None:
+            centres, half = (np.asarray(x, dtype=np.float32) for x in walls_3d)
+            self.rec.log("world/walls", rr.Boxes3D(centers=centres, half_sizes=half, colors=WALL), static=True)
         rects = wall_rectangles(walls.cpu()).numpy()
         mins = np.stack([rects[:, 1], rects[:, 0]], -1) * per_cell
         sizes = np.stack([rects[:, 3] - rects[:, 1], rects[:, 2] - rects[:, 0]], -1) * per_cell
         self.rec.log("maze/walls", rr.Boxes2D(mins=mins, sizes=sizes, colors=WALL, radii=0.08 * per_cell, draw_order=20.0), static=True)
         self._plan_step = 0
+        self._views = {"torso3d"} if walls_3d is not None else set()
 
     def xy(self, pts: torch.Tensor) -> np.ndarray:
         """Positions in G ``(..., 2)`` -> drawing coordinates (x, y)."""
@@ -81,6 +91,17 @@ class RerunRecorder:
         self.rec.set_time("env_steps", sequence=int(step))
         for name, v in values.items():
             self.rec.log(f"metrics/{name}", rr.Scalars(float(v)))
+
+    def log_test_episode(self, step: int, episode: int, path_g: torch.Tensor, states: torch.Tensor, success: bool,
+                         goal: torch.Tensor) -> None:
+        """A test episode of a training run: its path in G ``(T, 2)`` over the maze (green / red),
+        its goal and, with 3D walls, the torso's path ``states[:, :3]`` in 3D."""
+        self.rec.set_time("env_steps", sequence=int(step))
+        e, color = f"tests/{episode}", OK if success else FAIL
+        self.rec.log(f"{e}/path", rr.LineStrips2D([self.xy(path_g[:, :2])], colors=color, radii=0.06 * self.pc, draw_order=36.0))
+        self.rec.log(f"{e}/goal", rr.Points2D(self.xy(goal.reshape(1, -1)[:, :2]), colors=GOAL, radii=0.25 * self.pc, draw_order=37.0))
+        if "torso3d" in self._views:
+            self.rec.log(f"{e}/torso3d", rr.LineStrips3D([states[:, :3].cpu().numpy().astype(np.float32)], colors=color, radii=0.05))
 
     # planning ----------------------------------------------------------------------------------
     def _tick(self) -> None:

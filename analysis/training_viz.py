@@ -1,5 +1,6 @@
 """What a training run streams to its Rerun recording (``viz=rerun``): Q-maps at every test run,
-their rank correlation with the geodesic distance (also an MLflow metric), and the curves."""
+their rank correlation with the geodesic distance (also an MLflow metric), the paths of the first
+test episodes (and, for the ant, its torso's path in 3D), and the curves."""
 
 from __future__ import annotations
 
@@ -13,13 +14,20 @@ class TrainingViz:
     """Hooks the trainer calls: ``on_eval`` after each test run, ``on_metrics`` after each batch,
     ``close`` before the MLflow run ends (the ``.rrd`` and a Q-map PNG become artifacts)."""
 
-    def __init__(self, recorder: RerunRecorder, probe: QMapProbe, H: int, out_dir: str | Path, every: int = 1):
+    def __init__(self, recorder: RerunRecorder, probe: QMapProbe, H: int, out_dir: str | Path, every: int = 1,
+                 test_episodes: int = 0):
         self.recorder, self.probe, self.H, self.out_dir, self.every = recorder, probe, H, Path(out_dir), every
+        self.test_episodes = test_episodes  # the trainer records this many test episodes' states
         self._evals, self._last = 0, None
         recorder.log_geodesic(probe.geodesic)
 
-    def on_eval(self, env_steps: int, agent, tracker, success: float) -> None:
+    def on_eval(self, env_steps: int, agent, tracker, success: float, result=None, goals=None) -> None:
         self.recorder.log_scalars(env_steps, {"test/success": success})
+        if result is not None and result.trajectory is not None:
+            for e in range(result.trajectory.shape[1]):
+                states = result.trajectory[: int(result.steps[e]) + 1, e]
+                self.recorder.log_test_episode(env_steps, e, agent.spaces.f_state_to_goal(states), states,
+                                               bool(result.success[e]), goals[e])
         if self._evals % self.every == 0:
             q, corr = self.probe(agent)
             self.recorder.log_qmaps(env_steps, q, self.probe.goal, corr)

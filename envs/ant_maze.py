@@ -166,6 +166,11 @@ class AntMazeEnv(EnvBase):
             self._geodesic = MetricGeodesic(GeodesicDistance(self.walls), self.xy_to_cell, CELL)
         return self._geodesic
 
+    def wall_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The wall boxes of the MuJoCo model: centres ``(n, 3)`` and half sizes ``(n, 3)`` in metres."""
+        ids = [i for i in range(self.model.ngeom) if self.model.geom(i).name.startswith("block_")]
+        return self.model.geom_pos[ids].copy(), self.model.geom_size[ids].copy()
+
     def is_free(self, xy: torch.Tensor) -> torch.Tensor:
         """``(..., 2) -> (...)``: the position lies in a free cell."""
         from envs.grid_maze import is_free

@@ -139,5 +139,5 @@ def make_training_viz(cfg: DictConfig, env, out_dir, run_id: str | None):
     goal = torch.tensor(list(v.goal), dtype=torch.float32) if v.goal is not None else default_qmap_goal(env)
     probe = QMapProbe(env.walls, goal, env.geodesic, v.per_cell, env.to_cells, env.from_cells)
     rec = RerunRecorder(f"{out_dir}/recording.rrd", env.walls, int(cfg.layers), int(cfg.agent.H), v.per_cell, recording_id=run_id,
-                        to_cells=env.to_cells)
-    return TrainingViz(rec, probe, int(cfg.agent.H), out_dir, v.every)
+                        to_cells=env.to_cells, walls_3d=env.wall_boxes() if hasattr(env, "wall_boxes") else None)
+    return TrainingViz(rec, probe, int(cfg.agent.H), out_dir, v.every, int(v.get("test_episodes", 0)))

@@ -102,7 +102,8 @@ class Trainer:
 
     # -- the loop ------------------------------------------------------------------------------
     def _evaluate(self) -> float:
-        res = run_test_episodes(self.policy, self.eval_env, self.test_starts, self.test_goals, self.episode_limit)
+        record = getattr(self.viz, "test_episodes", 0) if self.viz is not None else 0
+        res = run_test_episodes(self.policy, self.eval_env, self.test_starts, self.test_goals, self.episode_limit, record)
         point = CurvePoint(self.env_steps, self.wall_time, res.success_rate)
         self.curve.append(point)
         self.tracker.log_metrics({"test/success": res.success_rate,
@@ -110,7 +111,7 @@ class Trainer:
         if self.on_eval is not None:
             self.on_eval(point)
         if self.viz is not None:
-            self.viz.on_eval(self.env_steps, self.agent, self.tracker, res.success_rate)
+            self.viz.on_eval(self.env_steps, self.agent, self.tracker, res.success_rate, res, self.test_goals)
         if res.success_rate > self.best_success:
             self.best_success = res.success_rate
             save_checkpoint(self.state(), self.out_dir / "checkpoints" / "best.pt")

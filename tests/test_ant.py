@@ -169,7 +169,8 @@ def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
     from rerun.chunk import RrdReader
 
     entities = {str(c.entity_path) for c in RrdReader(str(tmp_path / "a" / "recording.rrd")).stream()}
-    assert {"/maze/walls", "/maze/geodesic", "/maze/qmap/layer_2", "/maze/goal"} <= entities  # the ant's top-down view
+    assert {"/maze/walls", "/maze/geodesic", "/maze/qmap/layer_2", "/maze/goal", "/tests/0/path"} <= entities  # top-down
+    assert {"/world/walls", "/tests/0/torso3d"} <= entities  # and the torso in 3D
     state = load_checkpoint(first.last_checkpoint)
     assert state["counters"]["env_steps"] == first.env_steps >= 400
     assert all(o["n_updates"] > 0 for o in state["optim"])

@@ -121,6 +121,11 @@ def test_training_with_viz_rerun_streams_qmaps_and_logs_artifacts(conf_dir, tmp_
     rows = sum(b.num_rows for b in chunks["/maze/qmap/layer_0"])
     assert rows == n_evals  # one map per test run
     assert "/metrics/test/success" in chunks
+    # the first test episodes' paths at every test run, starting at their test start
+    assert sum(b.num_rows for b in chunks["/tests/0/path"]) == n_evals and "/tests/2/path" in chunks
+    starts, _ = ENV.sample_pairs(cfg.train.eval_episodes, torch.Generator().manual_seed(cfg.train.eval_seed))
+    strip = chunks["/tests/1/path"][-1].column("LineStrips2D:strips").to_pylist()[-1][0]
+    assert np.allclose(strip[0], (starts[1].flip(0) * cfg.viz.per_cell).numpy(), atol=1e-4)
     client = MlflowClient(uri)
     names = {a.path for a in client.list_artifacts(res.run_id)}
     assert {"recording.rrd", "qmaps.png"} <= names

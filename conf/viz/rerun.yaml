@@ -5,4 +5,5 @@ backend: rerun
 per_cell: 4        # Q-map pixels per maze cell and axis
 goal: null         # Q-map goal [row, col]; null: the free cell farthest from the first free cell
 every: 1           # Q-maps at every this many-th test run
+test_episodes: 3   # training: the paths of this many test episodes at each test run (the ant: also its torso in 3D)
 episodes: 10       # evaluation: how many episodes to record (trees can be large)
