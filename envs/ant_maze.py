@@ -88,6 +88,8 @@ class AntMazeEnv(EnvBase):
     random room, the ant starting in another) or ``uniform`` (both anywhere in free space).
     ``start_margin`` / ``goal_margin``: how close (m) to a cell's edge a start / goal may be drawn
     (an ant's legs reach about 1 m from its torso). ``frame_skip``: MuJoCo steps (0.01 s) per action.
+    ``gear``: the motors' gear (torque per unit of control). Gymnasium's ant has 150, which flips
+    every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant had 15.
     """
 
     def __init__(
@@ -102,6 +104,7 @@ class AntMazeEnv(EnvBase):
         start_margin: float = 1.0,
         goal_margin: float = 0.5,
         max_speed: float = 2.0,
+        gear: float = 50.0,
         seed: int | None = None,
         device: str | torch.device = "cpu",
     ):
@@ -130,7 +133,10 @@ class AntMazeEnv(EnvBase):
         # not "self.frame_skip": TorchRL wraps an env with that attribute in a step-repeating transform
         self.max_steps, self.mujoco_steps, self.pairs = max_steps, frame_skip, pairs
         self.start_margin, self.goal_margin = start_margin, goal_margin
+        if gear <= 0:
+            raise ValueError(f"gear must be > 0, got {gear}")
         self.model = build_model(self.rows)
+        self.model.actuator_gear[:, 0] = gear
         self._data = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.standing_qpos = self._settle()
         n_rows, n_cols = self.walls.shape

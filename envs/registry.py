@@ -21,7 +21,7 @@ def make_ant_maze(e, num_envs, max_steps, seed, device):
     return AntMazeEnv(maze=list(e["map"]), num_envs=num_envs, max_steps=max_steps, goal_threshold=e["goal_threshold"],
                       subgoal_threshold=tuple(e["subgoal_threshold"]), frame_skip=e["frame_skip"], pairs=e["pairs"],
                       start_margin=e["start_margin"], goal_margin=e["goal_margin"], max_speed=e["max_speed"],
-                      seed=seed, device=device)
+                      gear=e["gear"], seed=seed, device=device)
 
 
 ENVS = {"four_rooms": make_point_maze, "point_maze": make_point_maze, "ant": make_ant_maze, "ant_reacher": make_ant_maze}

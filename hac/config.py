@@ -50,6 +50,7 @@ def validate(cfg: DictConfig) -> None:
                  f"env.subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {thr!r}")
         _require(e.pairs in PAIRS, f"env.pairs must be one of {PAIRS}, got {e.pairs!r}")
         _require(e.max_speed > 0, f"env.max_speed must be > 0 (m/s), got {e.max_speed!r}")
+        _require(e.gear > 0, f"env.gear must be > 0 (the motors' torque per unit of control), got {e.gear!r}")
 
     a = cfg.agent
     _require(_is_int(a.H) and a.H >= 1, f"agent.H must be an integer >= 1, got {a.H!r}")

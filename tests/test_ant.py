@@ -156,6 +156,10 @@ def test_ant_configs_give_h_per_layers(conf_dir, name):
         with initialize_config_dir(conf_dir, version_base="1.3"):
             cfg = compose("train", overrides=[f"env={name}", f"layers={layers}"])
         assert cfg.agent.H == H and H**layers >= cfg.env.max_steps
+    from hac.factory import make_env
+
+    env = make_env(cfg, 1, 0)
+    assert env.model.actuator_gear[:, 0].tolist() == [cfg.env.gear] * 8  # weaker than Gymnasium's 150
 
 
 def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):

@@ -14,6 +14,7 @@ env:
     - "1111111"
   max_steps: 500            # actions per episode (50 s)
   frame_skip: 10            # MuJoCo steps of 0.01 s per action
+  gear: 50                  # motor gear: Gymnasium's 150 flips every ant within 15 s of random actions; HAC's ant had 15
   goal_threshold: 0.5       # m, on x and y
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
   pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere
