@@ -12,15 +12,15 @@ env:
     - "1000001"
     - "1001001"
     - "1111111"
-  max_steps: 500            # actions per episode (50 s)
-  frame_skip: 10            # MuJoCo steps of 0.01 s per action
-  gear: 50                  # motor gear: Gymnasium's 150 flips every ant within 15 s of random actions; HAC's ant had 15
+  max_steps: 500            # actions per episode (150 s)
+  frame_skip: 30            # MuJoCo steps of 0.01 s per action: 0.3 s, as HAC's ant (0.1 s gave layer 0 windows too short to move)
+  gear: 30                  # motor gear: Gymnasium's 150 flips every ant within 15 s of random actions; HAC's ant had 15
   goal_threshold: 0.5       # m, on x and y
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
   pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere
   start_margin: 1.0         # m a start keeps from its cell's edges
   goal_margin: 0.5
-  max_speed: 2.0            # m/s a torso can reach: bounds how far a relative subgoal may lie
+  max_speed: 1.0            # m/s a torso can reach: bounds how far a relative subgoal may lie
 agent:
   H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 500, 23, 8 for 1-3 layers
   lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
