@@ -91,12 +91,20 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
         from torchrl.weight_update import SharedMemWeightSyncScheme
 
         seed = int(cfg.seed) + 1_000 + int(start_step)
-        return MultiAsyncCollector(
-            [functools.partial(_worker_env, plain, env.batch_size.numel(), seed)], policy=policy,
-            policy_factory=[functools.partial(_worker_policy, plain, seed)],
-            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
-            frames_per_batch=frames_per_batch, total_frames=-1, reset_at_each_iter=True,
-            num_threads=int(cfg.num_threads))
+        scheme = SharedMemWeightSyncScheme(atomic=True)
+        try:
+            collector = MultiAsyncCollector(
+                [functools.partial(_worker_env, plain, env.batch_size.numel(), seed)], policy=policy,
+                policy_factory=[functools.partial(_worker_policy, plain, seed)], weight_sync_schemes={"policy": scheme},
+                frames_per_batch=frames_per_batch, total_frames=-1, reset_at_each_iter=True,
+                num_threads=int(cfg.num_threads))
+        except BaseException:  # e.g. Ctrl-C while the worker starts
+            scheme.shutdown()
+            raise
+        # the trainer shuts the scheme down after the collector: left to garbage collection at
+        # exit, its shutdown starts a queue thread that never starts and the process hangs
+        collector.hac_weight_schemes = [scheme]
+        return collector
     return make_async
 
 

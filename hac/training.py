@@ -140,15 +140,15 @@ class Trainer:
         return metrics
 
     def run(self) -> TrainResult:
-        t_start = time.perf_counter()
-        collector = self.make_collector(self.env_steps)
-        remote = isinstance(collector, MultiCollector)  # its worker acts with a copy of the weights
-        self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
         bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
                    dynamic_ncols=True)
         success = self.curve[-1].success if self.curve else float("nan")
-        status = "FINISHED"
+        status, collector = "FINISHED", None
         try:
+            t_start = time.perf_counter()
+            collector = self.make_collector(self.env_steps)
+            remote = isinstance(collector, MultiCollector)  # its worker acts with a copy of the weights
+            self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
             if self.env_steps >= self._next_eval:
                 success = self._evaluate()
                 self._next_eval = self.env_steps + self.eval_every
@@ -192,7 +192,10 @@ class Trainer:
             status = "KILLED"
             raise
         finally:
-            collector.shutdown()
+            if collector is not None:
+                collector.shutdown()
+                for scheme in getattr(collector, "hac_weight_schemes", ()):
+                    scheme.shutdown()
             bar.close()
             last = self._checkpoint("last")
             best = self.out_dir / "checkpoints" / "best.pt"
