@@ -192,12 +192,12 @@ class Trainer:
             status = "KILLED"
             raise
         finally:
+            bar.close()
+            last = self._checkpoint("last")  # before anything that could hang (a worker's shutdown)
             if collector is not None:
                 collector.shutdown()
                 for scheme in getattr(collector, "hac_weight_schemes", ()):
                     scheme.shutdown()
-            bar.close()
-            last = self._checkpoint("last")
             best = self.out_dir / "checkpoints" / "best.pt"
             if best.exists():
                 self.tracker.log_artifact(best, "checkpoints")
