@@ -5,8 +5,8 @@
 
 Defaults to ``env=ant layers=3`` (give ``env=ant_reacher`` etc. as overrides). The run lives in
 ``--out-dir`` and is tracked in MLflow like any ``train.py`` run; if the folder already holds
-``checkpoints/last.pt`` the run resumes from it, so a run cut short is continued by running the
-same command again. Writes JSON: env steps, wall time, env steps/s (with updates), the
+``checkpoints/last.pt`` the run resumes from it (replay buffers included), so a run cut short is
+continued by running the same command again. Writes JSON: env steps, wall time, env steps/s (with updates), the
 test-success curve, and the wall time / env steps at which test success first reached 50%, 80%
 and 90%. The JSON is also written from the checkpoint with ``--report-only`` (e.g. while the run
 is still going, from its last checkpoint).
@@ -59,7 +59,8 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out_dir)
     last = out / "checkpoints" / "last.pt"
-    overrides = ["env=ant", "layers=3", *args.overrides]
+    # replay buffers go into the checkpoints (~0.3 GB), so a resumed run keeps its data
+    overrides = ["env=ant", "layers=3", "train.save_buffers=true", *args.overrides]
     if not args.report_only:
         extra = [f"train.resume={last}"] if last.exists() else []
         run_name = f"logger.run_name={out.name}" if not any(o.startswith("logger.run_name") for o in overrides) else None
