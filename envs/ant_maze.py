@@ -27,7 +27,7 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.geodesic import GeodesicDistance
-from envs.grid_maze import parse_maze, room_labels
+from envs.grid_maze import is_free, parse_maze, room_labels
 from envs.spaces import AntSpaces, Box, reached
 from hac import keys
 
@@ -123,6 +123,8 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"pairs must be one of {PAIRS}, got {pairs!r}")
         if not 0 <= start_margin < CELL / 2 or not 0 <= goal_margin < CELL / 2:
             raise ValueError(f"start_margin and goal_margin must be in [0, {CELL / 2}) m, got {start_margin}, {goal_margin}")
+        if gear <= 0:
+            raise ValueError(f"gear must be > 0, got {gear}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.rows = list(maze)
         self.walls = parse_maze(self.rows)  # (n_rows, n_cols) bool, on the CPU
@@ -133,8 +135,6 @@ class AntMazeEnv(EnvBase):
         # not "self.frame_skip": TorchRL wraps an env with that attribute in a step-repeating transform
         self.max_steps, self.mujoco_steps, self.pairs = max_steps, frame_skip, pairs
         self.start_margin, self.goal_margin = start_margin, goal_margin
-        if gear <= 0:
-            raise ValueError(f"gear must be > 0, got {gear}")
         self.model = build_model(self.rows)
         self.model.actuator_gear[:, 0] = gear
         self._data = [mujoco.MjData(self.model) for _ in range(num_envs)]
@@ -179,8 +179,6 @@ class AntMazeEnv(EnvBase):
 
     def is_free(self, xy: torch.Tensor) -> torch.Tensor:
         """``(..., 2) -> (...)``: the position lies in a free cell."""
-        from envs.grid_maze import is_free
-
         return is_free(self.walls, self.xy_to_cell(xy.cpu().float()))
 
     def _sample_in_cells(self, cells: torch.Tensor, margin: float, generator: torch.Generator) -> torch.Tensor:
