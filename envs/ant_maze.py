@@ -87,7 +87,10 @@ class AntMazeEnv(EnvBase):
     ``pairs``: how starts and goals are drawn at a reset: ``rooms`` (HAC's four rooms: the goal in a
     random room, the ant starting in another) or ``uniform`` (both anywhere in free space).
     ``start_margin`` / ``goal_margin``: how close (m) to a cell's edge a start / goal may be drawn
-    (an ant's legs reach about 1 m from its torso). ``frame_skip``: MuJoCo steps (0.01 s) per action.
+    (an ant's legs reach about 1 m from its torso). ``frame_skip``: MuJoCo steps of ``timestep`` seconds
+    per action; the defaults (RK4, 0.02 s x 15 = 0.3 s) are HAC's ant's, twice as fast to simulate as
+    Gymnasium's 0.01 s steps. A flip also sets ``failed``: the trainer turns it into a terminal -H
+    transition for every layer (nothing else in HAC's rewards tells the agent a flip is bad).
     ``gear``: the motors' gear (torque per unit of control). Gymnasium's ant has 150, which flips
     every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant had 15.
     """
@@ -99,7 +102,8 @@ class AntMazeEnv(EnvBase):
         max_steps: int = 500,
         goal_threshold: float = 0.5,
         subgoal_threshold: Sequence[float] = (0.4, 0.4, 0.2, 0.8, 0.8),
-        frame_skip: int = 30,
+        frame_skip: int = 15,
+        timestep: float = 0.02,
         pairs: str = "rooms",
         start_margin: float = 1.0,
         goal_margin: float = 0.5,
@@ -123,6 +127,8 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"pairs must be one of {PAIRS}, got {pairs!r}")
         if not 0 <= start_margin < CELL / 2 or not 0 <= goal_margin < CELL / 2:
             raise ValueError(f"start_margin and goal_margin must be in [0, {CELL / 2}) m, got {start_margin}, {goal_margin}")
+        if not 0 < timestep <= 0.05:
+            raise ValueError(f"timestep must be in (0, 0.05] s (RK4 on an ant is unstable above), got {timestep}")
         if gear <= 0:
             raise ValueError(f"gear must be > 0, got {gear}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
@@ -137,6 +143,7 @@ class AntMazeEnv(EnvBase):
         self.start_margin, self.goal_margin = start_margin, goal_margin
         self.model = build_model(self.rows)
         self.model.actuator_gear[:, 0] = gear
+        self.model.opt.timestep = timestep
         self._data = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.standing_qpos = self._settle()
         n_rows, n_cols = self.walls.shape
@@ -256,6 +263,7 @@ class AntMazeEnv(EnvBase):
         self.reward_spec = Unbounded(shape=(*b, 1), device=dev)
         flag = Binary(n=1, shape=(*b, 1), dtype=torch.bool, device=dev)
         self.done_spec = Composite({keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()}, shape=b)
+        self.observation_spec[keys.FAILED] = flag.clone()
 
     def queue_reset(self, start: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> None:
         """Use these ``(num_envs, 2)`` start / goal positions (x, y) at the next reset; the ant starts
@@ -272,10 +280,11 @@ class AntMazeEnv(EnvBase):
     def _state(self) -> torch.Tensor:
         return torch.from_numpy(np.concatenate([self._qpos, self._qvel], 1)).float()
 
-    def _obs(self) -> TensorDict:
+    def _obs(self, failed: torch.Tensor | None = None) -> TensorDict:
         s = self._state()
-        return TensorDict({keys.OBS: s, keys.ACHIEVED_GOAL: s[:, :2].clone(), keys.DESIRED_GOAL: self._goal.clone()},
-                          batch_size=self.batch_size).to(self.device)
+        failed = torch.zeros(*self.batch_size, dtype=torch.bool) if failed is None else failed
+        return TensorDict({keys.OBS: s, keys.ACHIEVED_GOAL: s[:, :2].clone(), keys.DESIRED_GOAL: self._goal.clone(),
+                           keys.FAILED: failed.unsqueeze(-1)}, batch_size=self.batch_size).to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         n_envs = self.batch_size.numel()
@@ -313,7 +322,7 @@ class AntMazeEnv(EnvBase):
         success = reached(s[:, :2], self._goal, self.spaces.goal_threshold.cpu())
         fell = flipped(s[:, : self.model.nq]) & ~success
         truncated = ((self._steps >= self.max_steps) & ~success) | fell
-        out = self._obs()
+        out = self._obs(fell)
         out.update({
             keys.REWARD: (success.float() - 1.0).unsqueeze(-1),
             keys.TERMINATED: success.unsqueeze(-1),

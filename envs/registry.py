@@ -19,7 +19,8 @@ def make_ant_maze(e, num_envs, max_steps, seed, device):
     from envs.ant_maze import AntMazeEnv
 
     return AntMazeEnv(maze=list(e["map"]), num_envs=num_envs, max_steps=max_steps, goal_threshold=e["goal_threshold"],
-                      subgoal_threshold=tuple(e["subgoal_threshold"]), frame_skip=e["frame_skip"], pairs=e["pairs"],
+                      subgoal_threshold=tuple(e["subgoal_threshold"]), frame_skip=e["frame_skip"],
+                      timestep=e["timestep"], pairs=e["pairs"],
                       start_margin=e["start_margin"], goal_margin=e["goal_margin"], max_speed=e["max_speed"],
                       gear=e["gear"], seed=seed, device=device)
 

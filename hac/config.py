@@ -45,6 +45,7 @@ def validate(cfg: DictConfig) -> None:
     else:
         _require(e.max_steps is not None, "env.max_steps must be set for the ant (actions per episode)")
         _require(_is_int(e.frame_skip) and e.frame_skip >= 1, f"env.frame_skip must be an integer >= 1, got {e.frame_skip!r}")
+        _require(0 < e.timestep <= 0.05, f"env.timestep must be in (0, 0.05] s, got {e.timestep}")
         thr = list(e.subgoal_threshold)
         _require(len(thr) == 5 and all(x > 0 for x in thr),
                  f"env.subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {thr!r}")

@@ -10,6 +10,7 @@ TERMINATED = "terminated"
 TRUNCATED = "truncated"
 NEXT = "next"
 IS_INIT = "is_init"
+FAILED = "failed"  # the episode ended in a failure nothing can undo (an ant that flipped); optional
 
 # Per-layer state of the hierarchical policy, carried from step to step by the collector.
 HAC = "hac"

@@ -14,6 +14,11 @@ From the completed actions of layer i come (Levy et al. 2019):
   layer took toward one goal) relabelled with goals achieved later in that window;
 - subgoal-testing transitions: a tested subgoal that layer i-1 missed after all H attempts gives
   ``(s, subgoal, -H, terminal)``.
+
+Our addition: an action that ends where the env flags ``failed`` (an ant that flipped over: no
+goal can be reached from there) gives ``-H, terminal`` in its hindsight action and goal
+transitions, at every layer. Without it such an episode end is a plain truncation, which
+bootstraps and so costs nothing.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ class LayerActions(NamedTuple):
     attempt: torch.Tensor  # index of the action within its window
     window: torch.Tensor  # window id, 0..W-1
     lower_attempt_end: torch.Tensor  # layer i-1's attempt index at the end (-1 for layer 0)
+    failed: torch.Tensor  # bool: the action ended in the env's ``failed`` flag (all False where there is none)
 
 
 def next_start(new: torch.Tensor) -> torch.Tensor:
@@ -81,6 +87,8 @@ def layer_actions(frames: TensorDict, i: int) -> LayerActions:
         lower = frames.get(keys.layer_key("attempt", i - 1))[b_idx, t_end]
     else:
         lower = torch.full_like(t0, -1)
+    failed = frames.get((keys.NEXT, keys.FAILED), None)
+    failed = torch.zeros_like(t0, dtype=torch.bool) if failed is None else failed.reshape(B, T)[b_idx, t_end]
     return LayerActions(
         state=obs[b_idx, t0],
         action=frames.get(keys.layer_key("act", i))[b_idx, t0],
@@ -90,6 +98,7 @@ def layer_actions(frames: TensorDict, i: int) -> LayerActions:
         attempt=attempt[b_idx, t0],
         window=window,
         lower_attempt_end=lower,
+        failed=failed,
     )
 
 
@@ -99,6 +108,12 @@ def _pack(state, goal, action, reward, next_state, done) -> TensorDict:
          keys.T_NEXT_STATE: next_state, keys.T_DONE: done},
         batch_size=[state.shape[0]],
     )
+
+
+def _reward_done(ok: torch.Tensor, failed: torch.Tensor, H: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """HAC's reward (0 on reaching, else -1) and terminal flag, with a failure -H and terminal."""
+    reward = torch.where(failed, torch.full_like(ok, -float(H), dtype=torch.float32), ok.float() - 1.0)
+    return reward, ok | failed
 
 
 def hindsight_actions(acts: LayerActions, i: int, agent) -> torch.Tensor:
@@ -113,7 +128,8 @@ def hindsight_actions(acts: LayerActions, i: int, agent) -> torch.Tensor:
 
 def hindsight_action_transitions(acts: LayerActions, i: int, agent) -> TensorDict:
     ok = reached(agent.achieved(i, acts.next_state), acts.goal, agent.goal_threshold(i))
-    return _pack(acts.state, acts.goal, hindsight_actions(acts, i, agent), ok.float() - 1.0, acts.next_state, ok)
+    reward, done = _reward_done(ok, acts.failed, agent.H)
+    return _pack(acts.state, acts.goal, hindsight_actions(acts, i, agent), reward, acts.next_state, done)
 
 
 def hindsight_goal_transitions(acts: LayerActions, i: int, agent, her: HindsightGoals,
@@ -143,7 +159,8 @@ def hindsight_goal_transitions(acts: LayerActions, i: int, agent, her: Hindsight
     goal = torch.cat(goals)
     rep = lambda x: x.repeat(her.n_goals, *[1] * (x.dim() - 1))  # noqa: E731
     ok = reached(rep(achieved), goal, agent.goal_threshold(i))
-    return _pack(rep(acts.state), goal, rep(action), ok.float() - 1.0, rep(acts.next_state), ok)
+    reward, done = _reward_done(ok, rep(acts.failed), agent.H)
+    return _pack(rep(acts.state), goal, rep(action), reward, rep(acts.next_state), done)
 
 
 def subgoal_test_transitions(acts: LayerActions, i: int, agent) -> TensorDict:

@@ -86,9 +86,12 @@ def test_sparse_reward_time_limit_and_flip():
     assert nxt[keys.TERMINATED].squeeze(-1).tolist() == [True, False, False]
     assert nxt[keys.TRUNCATED].squeeze(-1).tolist() == [False, False, True]  # flipped: the episode ends
     assert nxt[keys.DONE].squeeze(-1).tolist() == [True, False, True]
+    assert nxt[keys.FAILED].squeeze(-1).tolist() == [False, False, True]  # the trainer's -H penalty
+    assert not bool(td[keys.FAILED].any())
     for _ in range(2):
         nxt = env.step(nxt.set(keys.ACTION, torch.zeros(3, 8)))["next"]
     assert nxt[keys.TRUNCATED].squeeze(-1).tolist()[1] is True  # time limit
+    assert nxt[keys.FAILED].squeeze(-1).tolist()[1] is False  # is no failure
 
 
 def test_flipped_reads_the_torso_up_axis():
@@ -160,6 +163,7 @@ def test_ant_configs_give_h_per_layers(conf_dir, name):
 
     env = make_env(cfg, 1, 0)
     assert env.model.actuator_gear[:, 0].tolist() == [cfg.env.gear] * 8  # weaker than Gymnasium's 150
+    assert env.model.opt.timestep == cfg.env.timestep and env.mujoco_steps * cfg.env.timestep == pytest.approx(0.3)
 
 
 def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):

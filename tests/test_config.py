@@ -51,9 +51,11 @@ def test_debug_config_shrinks_the_run(conf_dir):
     ("agent.gamma=0", "agent.gamma must be in (0, 1]"),
     ("device=tpu", "device must be cpu or cuda"),
     ("train.updates_per_batch=[1,2]", "a list of 3 of them (one per layer)"),
+    ("env=ant env.timestep=0.1", "env.timestep must be in (0, 0.05] s, got 0.1"),
+    ("env=ant env.gear=0", "env.gear must be > 0"),
 ])
 def test_bad_values_fail_with_a_clear_message(conf_dir, override, msg):
-    cfg = _compose(conf_dir, [override])
+    cfg = _compose(conf_dir, override.split())
     with pytest.raises(ConfigError) as e:
         validate(cfg)
     assert msg in str(e.value)

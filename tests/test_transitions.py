@@ -130,3 +130,19 @@ def test_layer_transitions_counts(agent):
     her = HindsightGoals("final_future", 3)
     assert layer_transitions(frames(), 1, agent, her).shape == (2 + 6 + 1,)
     assert layer_transitions(frames(), 0, agent, her).shape == (4 + 12,)
+
+
+def test_a_failure_is_terminal_with_penalty_minus_H_at_every_layer(agent):
+    f = frames()
+    f[(keys.NEXT, keys.FAILED)] = torch.tensor([[False, False, False, True]]).unsqueeze(-1)  # flipped at the last step
+    assert layer_actions(f, 1).failed.tolist() == [False, True]
+    tr1 = hindsight_action_transitions(layer_actions(f, 1), 1, agent)
+    assert tr1[keys.T_REWARD].tolist() == [-1.0, -2.0] and tr1[keys.T_DONE].tolist() == [False, True]
+    tr0 = hindsight_action_transitions(layer_actions(f, 0), 0, agent)
+    assert tr0[keys.T_REWARD].tolist() == [-1.0, 0.0, -1.0, -2.0]
+    assert tr0[keys.T_DONE].tolist() == [False, True, False, True]
+    # hindsight goals too: even the goal achieved at the failed state (reward 0 without it) gets -H
+    her = hindsight_goal_transitions(layer_actions(f, 1), 1, agent, HindsightGoals("final", 1))
+    assert her[keys.T_REWARD].tolist() == [-1.0, -2.0] and her[keys.T_DONE].tolist() == [False, True]
+    # without the key nothing changes
+    assert layer_actions(frames(), 1).failed.tolist() == [False, False]

@@ -13,7 +13,8 @@ env:
     - "1001001"
     - "1111111"
   max_steps: 500            # actions per episode (150 s)
-  frame_skip: 30            # MuJoCo steps of 0.01 s per action: 0.3 s, as HAC's ant (0.1 s gave layer 0 windows too short to move)
+  frame_skip: 15            # MuJoCo steps per action: 15 x 0.02 s = 0.3 s, as HAC's ant (0.1 s gave layer 0 windows too short to move)
+  timestep: 0.02            # s per MuJoCo step (RK4), as HAC's ant; Gymnasium's 0.01 s is twice the simulation cost
   gear: 30                  # motor gear: Gymnasium's 150 flips every ant within 15 s of random actions; HAC's ant had 15
   goal_threshold: 0.5       # m, on x and y
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
