@@ -22,6 +22,7 @@ train:
   updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)
   stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes
   eval_every: 8_000          # env steps between test runs
+  evaluator: inline          # inline: test runs here, between batches; async: in another process while training goes on
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
   eval_seed: 12345
   stop_success: null         # stop once test success reaches this (e.g. 0.9); null: run to total_steps

@@ -56,3 +56,84 @@ def run_test_episodes(policy: HierarchicalPolicy, env, starts: torch.Tensor, goa
                           torch.stack(states) if record else None)
     finally:
         policy.explore = was_exploring
+
+
+class AsyncEvaluator:
+    """Test episodes in a worker process, so the trainer keeps updating while they run.
+
+    ``build()`` (picklable; run in the worker) returns ``(policy, env)`` as ``run_test_episodes``
+    takes them. ``submit(tag, agent_state)`` queues a test run of those weights (an
+    ``agent.state_dict()``; sent as bytes, so later updates cannot touch it); ``results()`` returns
+    the ``(tag, EvalResult)`` pairs finished so far, in submission order, waiting for the oldest one
+    while more than ``max_pending`` are queued (or for all of them with ``wait=True``).
+    """
+
+    def __init__(self, build, starts: torch.Tensor, goals: torch.Tensor, max_steps: int, record: int = 0,
+                 max_pending: int = 2, num_threads: int = 1):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # never fork a process that holds torch threads
+        self._requests, self._replies = ctx.Queue(), ctx.Queue()
+        self._proc = ctx.Process(target=_serve, daemon=True, name="hac-evaluator",
+                                 args=(build, starts, goals, max_steps, record, num_threads, self._requests, self._replies))
+        self._proc.start()
+        self.max_pending, self.pending = max_pending, 0
+
+    def submit(self, tag, agent_state: dict) -> None:
+        import io
+
+        buf = io.BytesIO()
+        torch.save(agent_state, buf)
+        self._requests.put((tag, buf.getvalue()))
+        self.pending += 1
+
+    def _get(self, block: bool):
+        import queue
+
+        while True:
+            try:
+                reply = self._replies.get(timeout=1.0) if block else self._replies.get_nowait()
+            except queue.Empty:
+                if not block:
+                    return None
+                if not self._proc.is_alive():
+                    raise RuntimeError(f"the evaluator process died (exit code {self._proc.exitcode})") from None
+                continue
+            if isinstance(reply, BaseException):
+                raise RuntimeError("the evaluator process failed") from reply
+            self.pending -= 1
+            return reply
+
+    def results(self, wait: bool = False) -> list[tuple[object, EvalResult]]:
+        out = []
+        while self.pending:
+            reply = self._get(block=wait or self.pending > self.max_pending)
+            if reply is None:
+                break
+            out.append(reply)
+        return out
+
+    def close(self) -> None:
+        if self._proc.is_alive():
+            self._requests.put(None)
+            self._proc.join(timeout=10)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+
+
+def _serve(build, starts, goals, max_steps, record, num_threads, requests, replies) -> None:
+    """The evaluator process: load each submitted state, run the test episodes, send the result."""
+    import io
+
+    torch.set_num_threads(num_threads)
+    try:
+        policy, env = build()
+        while (request := requests.get()) is not None:
+            tag, blob = request
+            policy.agent.load_state_dict(torch.load(io.BytesIO(blob), weights_only=True))
+            replies.put((tag, run_test_episodes(policy, env, starts, goals, max_steps, record)))
+    except Exception:  # reported to the trainer, which raises it
+        import traceback
+
+        replies.put(RuntimeError(traceback.format_exc()))

@@ -17,6 +17,7 @@ from hac.factory import (
     make_agent,
     make_collector_factory,
     make_env,
+    make_evaluator,
     make_hindsight_goals,
     make_policy,
     make_training_viz,
@@ -56,9 +57,12 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
         tracker.log_artifact(out_dir / "config.yaml")
     else:
         tracker = NullTracker()
+    evaluator = None
     try:  # a failure before training starts must not leave the run RUNNING
         generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
         generators.update({f"buffer{la.index}": la.generator for la in agent.layers})
+        viz = make_training_viz(cfg, eval_env_base, out_dir, tracker.run_id)
+        evaluator = make_evaluator(cfg, starts, goals, getattr(viz, "test_episodes", 0) if viz is not None else 0)
         trainer = Trainer(
             agent=agent, policy=policy,
             make_collector=make_collector_factory(cfg, env, policy, t.num_envs * (t.steps_per_batch or limit)),
@@ -68,11 +72,13 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
             checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
             generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
             stacked_updates=t.stacked_updates, save_buffers=t.save_buffers,
-            progress=t.progress, viz=make_training_viz(cfg, eval_env_base, out_dir, tracker.run_id),
+            progress=t.progress, viz=viz, evaluator=evaluator,
         )
         if resume_state is not None:
             trainer.load_state(resume_state)
     except BaseException:
+        if evaluator is not None:
+            evaluator.close()
         tracker.close("FAILED")
         raise
     return trainer.run()

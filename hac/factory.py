@@ -124,6 +124,29 @@ def _worker_env(plain: dict, num_envs: int, seed: int) -> TransformedEnv:
     return with_policy_state(env, make_policy(cfg, make_agent(cfg, env.spaces, seed), seed))
 
 
+def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, record: int = 0):
+    """``train.evaluator``: ``inline`` -> None (test runs in the trainer, between batches); ``async``
+    -> an ``AsyncEvaluator`` whose process builds its own test envs and hierarchy from the config."""
+    kind = cfg.train.evaluator
+    if kind == "inline":
+        return None
+    if kind != "async":
+        raise ValueError(f"train.evaluator must be 'inline' or 'async', got {kind!r}")
+    from hac.evaluation import AsyncEvaluator
+
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    build = functools.partial(_evaluator_setup, plain, int(starts.shape[0]), int(cfg.seed) + 7)
+    return AsyncEvaluator(build, starts.cpu(), goals.cpu(), episode_limit(cfg), record, num_threads=int(cfg.num_threads))
+
+
+def _evaluator_setup(plain: dict, num_envs: int, seed: int):
+    """The evaluator process's test policy and env (one env per test pair)."""
+    cfg = OmegaConf.create(plain)
+    env = make_env(cfg, num_envs, seed)
+    policy = make_policy(cfg, make_agent(cfg, env.spaces, seed), seed)
+    return policy, with_policy_state(env, policy)
+
+
 def default_qmap_goal(env) -> torch.Tensor:
     """A fixed Q-map goal: the centre of the free cell farthest (geodesic) from the first free cell."""
     from envs.grid_maze import free_cells

@@ -17,10 +17,16 @@ from hac.layer import HACLayer
 from hac.loss import bellman_target
 
 
-def _stack_mlp(nets, detach: bool = False):
-    """Weights of k ``EnsembleMLP`` of n networks each -> list of ``(k*n, in, out)``, ``(k*n, 1, out)``."""
+def _net_params(nets) -> list[tuple[tuple, tuple]]:
+    """Per MLP layer, the k networks' weight and bias parameters (the same objects for the whole run:
+    optimisers, Polyak averaging and ``load_state_dict`` all update them in place)."""
+    return list(zip(zip(*[list(n.weights) for n in nets]), zip(*[list(n.biases) for n in nets])))
+
+
+def _stack_mlp(params, detach: bool = False):
+    """``_net_params`` of k ``EnsembleMLP`` of n networks each -> list of ``(k*n, in, out)``, ``(k*n, 1, out)``."""
     out = []
-    for ws, bs in zip(zip(*[n.weights for n in nets]), zip(*[n.biases for n in nets])):
+    for ws, bs in params:
         w, b = torch.cat(ws), torch.cat(bs)
         out.append((w.detach(), b.detach()) if detach else (w, b))
     return out
@@ -61,9 +67,36 @@ def _constants(layers: list[HACLayer]) -> dict:
                 for net, target in ((la.actor, la.target_actor), (la.critic, la.target_critic)):
                     c["online_params"] += list(net.parameters())
                     c["target_params"] += list(target.parameters())
+        for name in ("actor", "critic", "target_actor", "target_critic"):
+            nets = [getattr(la, name if layers[0].target_tau is not None else name.removeprefix("target_")).net for la in layers]
+            c[f"{name}_params"] = _net_params(nets)
         c["layers"] = list(layers)
         cache[key] = c
     return c
+
+
+def _joint_optimizer(layers: list[HACLayer], c: dict) -> torch.optim.Optimizer:
+    """One Adam over every layer's parameters, one parameter group per distinct set of
+    hyperparameters (2 groups, actors and critics, when the layers share learning rates), so a
+    step is 2 fused kernels instead of 2 per layer. Each parameter's state is the very dict its
+    layer's optimiser holds, so checkpoints keep working per layer; rebuilt whenever a layer's
+    optimiser got new state or groups (``load_state_dict``)."""
+    opts = [la.optimizer for la in layers]
+    ident = [o.state for o in opts] + [g for o in opts for g in o.param_groups]
+    old = c.get("joint_ident")
+    if old is None or len(old) != len(ident) or any(a is not b for a, b in zip(old, ident)):
+        groups: dict[tuple, list] = {}
+        for o in opts:
+            for g in o.param_groups:
+                hyper = tuple(sorted((k, v) for k, v in g.items() if k != "params"))
+                groups.setdefault(hyper, []).extend(g["params"])
+        joint = torch.optim.Adam([{"params": ps, **dict(h)} for h, ps in groups.items()], fused=opts[0].defaults.get("fused"))
+        for o in opts:
+            for g in o.param_groups:
+                for p in g["params"]:
+                    joint.state[p] = o.state[p]  # shared: Adam fills these dicts in place
+        c["joint"], c["joint_ident"] = joint, ident
+    return c["joint"]
 
 
 def can_stack(layers: list[HACLayer]) -> bool:
@@ -89,17 +122,13 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | TensorDic
     b = batches if isinstance(batches, TensorDictBase) else torch.stack(batches)  # (k, B)
     s, g, a, s2 = b[keys.T_STATE], b[keys.T_GOAL], b[keys.T_ACTION], b[keys.T_NEXT_STATE]
     has_targets = first.target_tau is not None
-    actors = [la.actor for la in layers]
-    critics = [la.critic for la in layers]
-    t_actors = [la.target_actor for la in layers] if has_targets else actors
-    t_critics = [la.target_critic for la in layers] if has_targets else critics
-
     c = _constants(layers)
+    actor0, critic0 = first.actor, first.critic
     s_c, s_h, g_c, g_h, a_c, a_h, relative, reach = (c[name] for name in ("s_c", "s_h", "g_c", "g_h", "a_c", "a_h", "relative", "reach"))
-    f_s = first.actor.f_state_to_action
+    f_s = actor0.f_state_to_action
 
-    def pre_tanh(nets, params, s_, g_):
-        x = nets[0].features(torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h], -1))  # (k, B, in)
+    def pre_tanh(params, s_, g_):
+        x = actor0.features(torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h], -1))  # (k, B, in)
         return _run(params, x)  # (k, B, da)
 
     def squash(s_, pre):
@@ -107,29 +136,29 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | TensorDic
         scale = torch.where(relative, reach, a_h)
         return torch.maximum(torch.minimum(base + scale * torch.tanh(pre), a_c + a_h), a_c - a_h)
 
-    def logits(nets, params, s_, g_, a_):
-        x = nets[0].features(torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h, (a_ - a_c) / a_h], -1))
+    def logits(params, s_, g_, a_):
+        x = critic0.features(torch.cat([(s_ - s_c) / s_h, (g_ - g_c) / g_h, (a_ - a_c) / a_h], -1))
         x = x.unsqueeze(1).expand(k, n, *x.shape[1:]).reshape(k * n, *x.shape[1:])
-        return (_run(params, x)[..., 0] + critics[0].q_offset).reshape(k, n, -1)  # (k, n, B)
+        return (_run(params, x)[..., 0] + critic0.q_offset).reshape(k, n, -1)  # (k, n, B)
 
     with torch.no_grad():
-        a2 = squash(s2, pre_tanh(t_actors, _stack_mlp([t.net for t in t_actors]), s2, g))
+        a2 = squash(s2, pre_tanh(_stack_mlp(c["target_actor_params"]), s2, g))
         if cfg.algo == "td3":
             noise = (torch.randn(a2.shape, device=a2.device) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             a2 = torch.maximum(torch.minimum(a2 + noise * a_h, a_c + a_h), a_c - a_h)
-        q2 = -H * torch.sigmoid(logits(t_critics, _stack_mlp([t.net for t in t_critics]), s2, g, a2))
+        q2 = -H * torch.sigmoid(logits(_stack_mlp(c["target_critic_params"]), s2, g, a2))
         q2 = q2.min(1).values if cfg.algo == "td3" else q2.mean(1)  # (k, B)
         y = bellman_target(b[keys.T_REWARD].reshape(k, -1), b[keys.T_DONE].reshape(k, -1), q2, cfg.gamma, H)
-    critic_params = _stack_mlp([c.net for c in critics])
-    q = -H * torch.sigmoid(logits(critics, critic_params, s, g, a))  # (k, n, B)
+    critic_params = _stack_mlp(c["critic_params"])
+    q = -H * torch.sigmoid(logits(critic_params, s, g, a))  # (k, n, B)
     c_loss = ((q - y.unsqueeze(1)) ** 2).mean(-1).sum(-1)  # (k,) as critic_loss per layer
     for la in layers:
         la.n_updates += 1
     actor_step = first.n_updates % first.policy_delay == 0
     loss = c_loss.sum()
     if actor_step:
-        pre = pre_tanh(actors, _stack_mlp([ac.net for ac in actors]), s, g)
-        z = logits(critics, [(w.detach(), bb.detach()) for w, bb in critic_params], s, g, squash(s, pre))
+        pre = pre_tanh(_stack_mlp(c["actor_params"]), s, g)
+        z = logits([(w.detach(), bb.detach()) for w, bb in critic_params], s, g, squash(s, pre))
         a_loss = z.mean((1, 2)) if cfg.actor_objective == "logit" else (H * torch.sigmoid(z)).mean((1, 2))
         if cfg.actor_reg > 0:
             a_loss = a_loss + cfg.actor_reg * (pre**2).mean((1, 2))
@@ -137,10 +166,10 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | TensorDic
     for p in c["params"]:
         p.grad = None  # what zero_grad(set_to_none=True) does, without walking the modules again
     loss.backward()
-    for la in layers:
-        la.optimizer.step()
+    _joint_optimizer(layers, c).step()
     if actor_step and has_targets:  # every layer's Polyak average in one foreach call
-        torch._foreach_lerp_(c["target_params"], c["online_params"], first.target_tau)
+        with torch.no_grad():  # else every target weight drags an ever longer autograd history along
+            torch._foreach_lerp_(c["target_params"], c["online_params"], first.target_tau)
     stats = []
     for i in range(k):
         st = {"critic_loss": c_loss[i].detach(), "q_mean": q[i].detach().mean(), "target_mean": y[i].mean()}

@@ -42,6 +42,10 @@ class Trainer:
     ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair);
     ``updates_per_batch[i]`` is layer i's number of gradient steps after each collected batch;
     ``stacked_updates`` runs them for all layers at once where the layers allow (``hac.stacked``).
+    ``evaluator``: an ``AsyncEvaluator`` to run the test episodes in another process (None: here,
+    between batches). Its results come back a batch or two later: the curve point keeps the env
+    steps of the weights tested and takes the wall time at which the result arrived; ``best.pt``
+    holds the weights tested (with the optimiser state of that later moment).
     """
 
     def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, make_collector: Callable[[int], Any], eval_env,
@@ -51,7 +55,7 @@ class Trainer:
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
                  stop_success: float | None = None, max_wall_time: float | None = None, stacked_updates: bool = True,
                  save_buffers: bool = False, progress: bool = True,
-                 on_eval: Callable[[CurvePoint], None] | None = None, viz=None):
+                 on_eval: Callable[[CurvePoint], None] | None = None, viz=None, evaluator=None):
         self.agent, self.policy, self.make_collector, self.eval_env = agent, policy, make_collector, eval_env
         self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
         self.total_steps = total_steps
@@ -61,6 +65,7 @@ class Trainer:
         self.tracker, self.generators, self.config = tracker, generators, config or {}
         self.stop_success, self.max_wall_time, self.stacked_updates = stop_success, max_wall_time, stacked_updates
         self.save_buffers, self.progress, self.on_eval, self.viz = save_buffers, progress, on_eval, viz
+        self.evaluator, self._tested = evaluator, {}  # env steps -> the weights submitted for testing
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
         self._next_eval, self._next_ckpt = 0, checkpoint_every
@@ -101,20 +106,40 @@ class Trainer:
         return path
 
     # -- the loop ------------------------------------------------------------------------------
-    def _evaluate(self) -> float:
-        record = getattr(self.viz, "test_episodes", 0) if self.viz is not None else 0
-        res = run_test_episodes(self.policy, self.eval_env, self.test_starts, self.test_goals, self.episode_limit, record)
-        point = CurvePoint(self.env_steps, self.wall_time, res.success_rate)
+    def _evaluate(self, success: float, wait: bool = False) -> float:
+        """Start a test run of the current weights if one is due (inline: run it now); record every
+        result that has come back. Returns the latest test success (``success`` if none came)."""
+        due = self.env_steps >= self._next_eval
+        if due:
+            self._next_eval = self.env_steps + self.eval_every
+        if self.evaluator is None:
+            if not due:
+                return success
+            record = getattr(self.viz, "test_episodes", 0) if self.viz is not None else 0
+            res = run_test_episodes(self.policy, self.eval_env, self.test_starts, self.test_goals, self.episode_limit, record)
+            return self._record(self.env_steps, res, None)
+        if due:
+            weights = {k: v.detach().clone() for k, v in self.agent.state_dict().items()}
+            self._tested[self.env_steps] = weights
+            self.evaluator.submit(self.env_steps, weights)
+        for step, res in self.evaluator.results(wait=wait):
+            success = self._record(step, res, self._tested.pop(step))
+        return success
+
+    def _record(self, step: int, res, weights: dict | None) -> float:
+        point = CurvePoint(step, self.wall_time, res.success_rate)
         self.curve.append(point)
-        self.tracker.log_metrics({"test/success": res.success_rate,
-                                  "test/steps_mean": float(res.steps.float().mean())}, self.env_steps)
+        self.tracker.log_metrics({"test/success": res.success_rate, "test/steps_mean": float(res.steps.float().mean())}, step)
         if self.on_eval is not None:
             self.on_eval(point)
         if self.viz is not None:
-            self.viz.on_eval(self.env_steps, self.agent, self.tracker, res.success_rate, res, self.test_goals)
+            self.viz.on_eval(step, self.agent, self.tracker, res.success_rate, res, self.test_goals)
         if res.success_rate > self.best_success:
             self.best_success = res.success_rate
-            save_checkpoint(self.state(), self.out_dir / "checkpoints" / "best.pt")
+            state = self.state()
+            if weights is not None:
+                state["agent"] = weights
+            save_checkpoint(state, self.out_dir / "checkpoints" / "best.pt")
         return res.success_rate
 
     def _update(self) -> dict[str, float]:
@@ -149,9 +174,9 @@ class Trainer:
             collector = self.make_collector(self.env_steps)
             remote = isinstance(collector, MultiCollector)  # its worker acts with a copy of the weights
             self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
-            if self.env_steps >= self._next_eval:
-                success = self._evaluate()
-                self._next_eval = self.env_steps + self.eval_every
+            t_eval = time.perf_counter()
+            success = self._evaluate(success)
+            self.wall_time += time.perf_counter() - t_eval
             t_last = time.perf_counter()
             for frames in collector:
                 t_collect = time.perf_counter() - t_last
@@ -173,11 +198,9 @@ class Trainer:
                 self.tracker.log_metrics(metrics, self.env_steps)
                 if self.viz is not None:
                     self.viz.on_metrics(self.env_steps, metrics)
-                if self.env_steps >= self._next_eval:
-                    t_eval = time.perf_counter()
-                    success = self._evaluate()
-                    self.wall_time += time.perf_counter() - t_eval
-                    self._next_eval = self.env_steps + self.eval_every
+                t_eval = time.perf_counter()
+                success = self._evaluate(success)
+                self.wall_time += time.perf_counter() - t_eval
                 bar.update(new_steps)
                 bar.set_postfix(success=f"{success:.2f}", steps_per_s=f"{metrics['perf/env_steps_per_s']:.0f}")
                 if self.env_steps >= self._next_ckpt:
@@ -188,12 +211,18 @@ class Trainer:
                         or (self.stop_success is not None and success >= self.stop_success)
                         or (self.max_wall_time is not None and self.wall_time >= self.max_wall_time)):
                     break
+            if self.evaluator is not None and self.evaluator.pending:  # the test runs still out
+                t_eval = time.perf_counter()
+                success = self._evaluate(success, wait=True)
+                self.wall_time += time.perf_counter() - t_eval
         except BaseException:
             status = "KILLED"
             raise
         finally:
             bar.close()
             last = self._checkpoint("last")  # before anything that could hang (a worker's shutdown)
+            if self.evaluator is not None:
+                self.evaluator.close()
             if collector is not None:
                 collector.shutdown()
                 for scheme in getattr(collector, "hac_weight_schemes", ()):

@@ -50,3 +50,43 @@ def test_async_training_runs_and_checkpoints(conf_dir, tmp_path):
     assert res.last_checkpoint.exists()
     state = load_checkpoint(res.last_checkpoint)
     assert all(o["n_updates"] > 0 for o in state["optim"])  # updates ran on the worker's data
+
+
+def test_async_evaluator_gives_the_inline_result_for_the_weights_submitted(conf_dir):
+    from hac.evaluation import make_test_pairs, run_test_episodes
+    from hac.factory import episode_limit, make_evaluator, with_policy_state
+
+    cfg = _cfg(conf_dir, ["train.evaluator=async", "train.eval_episodes=6"])
+    env = make_env(cfg, 6, 7)
+    starts, goals = make_test_pairs(env.sample_pairs, 6, 3)
+    agent = make_agent(cfg, env.spaces, 0)
+    policy = make_policy(cfg, agent, 0)
+    evaluator = make_evaluator(cfg, starts, goals, record=2)
+    try:
+        expected = {}
+        for tag in ("a", "b"):
+            with torch.no_grad():  # two different hierarchies
+                for p in agent.parameters():
+                    p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(len(expected))))
+            evaluator.submit(tag, agent.state_dict())
+            expected[tag] = run_test_episodes(policy, with_policy_state(env, policy), starts, goals, episode_limit(cfg), 2)
+            with torch.no_grad():  # a later change to the trainer's weights must not reach the submitted run
+                agent.layers[0].actor.net.biases[-1].fill_(3.0)
+        got = evaluator.results(wait=True)
+        assert [tag for tag, _ in got] == ["a", "b"] and evaluator.pending == 0
+        for tag, res in got:
+            assert torch.equal(res.steps, expected[tag].steps) and torch.equal(res.success, expected[tag].success)
+            torch.testing.assert_close(res.trajectory, expected[tag].trajectory)
+        assert not torch.equal(got[0][1].trajectory, got[1][1].trajectory)
+    finally:
+        evaluator.close()
+
+
+def test_training_with_the_async_evaluator_records_every_test_run(conf_dir, tmp_path):
+    res = train_from_config(_cfg(conf_dir, ["train.evaluator=async", "train.total_steps=600", "train.learning_starts=100",
+                                            "train.eval_every=200", "train.eval_episodes=4"]), tmp_path)
+    assert [p.env_steps for p in res.curve] == [0, 200, 400, 600]  # all back before the run ended, in order
+    walls = [p.wall_time for p in res.curve]
+    assert walls == sorted(walls) and walls[-1] <= res.wall_time
+    best = load_checkpoint(tmp_path / "checkpoints" / "best.pt")
+    assert best["counters"]["best_success"] == max(p.success for p in res.curve)

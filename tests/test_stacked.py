@@ -26,8 +26,8 @@ def _agent(objective="logit", n_critics=1, tau=0.005):
     return HACAgent(layers, sp, H)
 
 
-def _batches(k, n=32):
-    g = torch.Generator().manual_seed(1)
+def _batches(k, n=32, seed=1):
+    g = torch.Generator().manual_seed(seed)
     out = []
     for _ in range(k):
         s = torch.rand(n, 2, generator=g) * 11
@@ -53,6 +53,9 @@ def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau):
                 assert torch.allclose(r[name], s[name], atol=1e-5), name
     for (name, p), q in zip(a.named_parameters(), b.parameters()):
         assert torch.allclose(p, q, atol=1e-5), name
+    for la in b.layers:  # Polyak averaging left the targets plain constants (no autograd history)
+        for t in (*la.target_actor.parameters(), *la.target_critic.parameters()) if tau else ():
+            assert not t.requires_grad and t.grad_fn is None
 
 
 def test_layers_of_different_shapes_do_not_stack():
@@ -61,3 +64,33 @@ def test_layers_of_different_shapes_do_not_stack():
     odd = HACLayer(0, sp.state, sp.goal, sp.action, 5, LossConfig(), hidden=32)
     assert not can_stack([odd, a.layers[1]])
     assert not can_stack([a.layers[0]])
+
+
+def test_stacked_updates_keep_each_layers_optimizer_state_and_resume_from_it():
+    a = _agent()
+    b = copy.deepcopy(a)
+    batches = [_batches(3, seed=j) for j in range(4)]
+    for bt in batches[:2]:
+        for la, x in zip(a.layers, bt):
+            la.update(x)
+        stacked_update(list(b.layers), bt)
+    for la, lb in zip(a.layers, b.layers):  # the per-layer optimisers hold the stacked steps' Adam state
+        sa, sb = la.optimizer.state_dict()["state"], lb.optimizer.state_dict()["state"]
+        assert sa.keys() == sb.keys()
+        for i in sa:
+            assert torch.allclose(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"], atol=1e-6) and sa[i]["step"] == sb[i]["step"]
+    c = _agent()  # a resumed run: load weights and optimiser states, then keep on stacking
+    c.load_state_dict(copy.deepcopy(b.state_dict()))
+    for lc, lb in zip(c.layers, b.layers):
+        lc.optimizer.load_state_dict(copy.deepcopy(lb.optimizer.state_dict()))  # as torch.load gives it
+    d = copy.deepcopy(b)
+    stacked_update(list(d.layers), batches[0])  # d has stacked (its joint optimiser exists) ...
+    stacked_update(list(c.layers), batches[2])  # c's optimisers were never stepped before the load
+    stacked_update(list(b.layers), batches[2])
+    d.load_state_dict(copy.deepcopy(b.state_dict()))  # ... and now loads another state: it must be relinked
+    for ld, lb in zip(d.layers, b.layers):
+        ld.optimizer.load_state_dict(copy.deepcopy(lb.optimizer.state_dict()))
+    for x in (b, c, d):
+        stacked_update(list(x.layers), batches[3])
+    for p, q, r in zip(b.parameters(), c.parameters(), d.parameters()):
+        assert torch.allclose(p, q, atol=1e-6) and torch.allclose(p, r, atol=1e-6)
