@@ -16,13 +16,13 @@ num_threads: 1       # torch threads: small MLPs run fastest on one
 train:
   total_steps: 400_000       # env steps (64 envs reach 90% on FourRooms at 250k-300k, ~2-2.5 min)
   num_envs: 64               # parallel envs in the batched env (more envs: more upper-layer data per update)
-  collector: sync            # sync: in this process, bit-reproducible; async: a worker process collects while this one updates (faster on 2+ cores)
+  collector: async           # async: a worker process collects while this one updates (faster on 2+ cores); sync: in this process, bit-reproducible
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)
   stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes
   eval_every: 8_000          # env steps between test runs
-  evaluator: inline          # inline: test runs here, between batches; async: in another process while training goes on
+  evaluator: async           # async: test runs in another process while training goes on; inline: here, between batches (with sync: bit-reproducible)
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
   eval_seed: 12345
   stop_success: null         # stop once test success reaches this (e.g. 0.9); null: run to total_steps

@@ -169,7 +169,7 @@ def test_ant_configs_give_h_per_layers(conf_dir, name):
 def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
     tiny = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50", "train.steps_per_batch=50",
             "train.total_steps=400", "train.learning_starts=100", "train.eval_every=400", "train.eval_episodes=2",
-            "train.checkpoint_every=200", "agent.batch_size=32"]
+            "train.checkpoint_every=200", "agent.batch_size=32", "train.collector=async", "train.evaluator=async"]
     with initialize_config_dir(conf_dir, version_base="1.3"):
         cfg = compose("train", overrides=[*tiny, "viz=rerun", "viz.per_cell=2"])
     assert cfg.train.collector == "async" and cfg.agent.H == 4  # 4 ** 3 >= 50

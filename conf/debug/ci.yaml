@@ -9,5 +9,7 @@ train:
   eval_episodes: 10
   checkpoint_every: 2_000
   progress: false
+  collector: sync     # tiny runs: no worker processes to start
+  evaluator: inline
 logger:
   backend: none

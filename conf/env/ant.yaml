@@ -31,6 +31,7 @@ train:
   total_steps: 3_000_000
   num_envs: 16
   collector: async          # MuJoCo stepping in a worker process while this one updates
+  evaluator: async          # 50 test episodes of 500 actions: in another process, off the trainer's path
   learning_starts: 8_000
   updates_per_batch: 600
   eval_every: 100_000
