@@ -93,6 +93,9 @@ class AntMazeEnv(EnvBase):
     transition for every layer (nothing else in HAC's rewards tells the agent a flip is bad).
     ``gear``: the motors' gear (torque per unit of control). Gymnasium's ant has 150, which flips
     every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant had 15.
+    ``subgoal_height`` / ``subgoal_speed``: the subgoal box's torso height range (m) and velocity
+    bound (m/s); the defaults (0-1 m, 3 m/s) are HAC's. Subgoals the layer below can only meet by
+    jumping or running flip ants.
     """
 
     def __init__(
@@ -108,6 +111,8 @@ class AntMazeEnv(EnvBase):
         start_margin: float = 1.0,
         goal_margin: float = 0.5,
         max_speed: float = 1.0,
+        subgoal_height: Sequence[float] = (0.0, 1.0),
+        subgoal_speed: float = 3.0,
         gear: float = 30.0,
         seed: int | None = None,
         device: str | torch.device = "cpu",
@@ -129,6 +134,10 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"start_margin and goal_margin must be in [0, {CELL / 2}) m, got {start_margin}, {goal_margin}")
         if not 0 < timestep <= 0.05:
             raise ValueError(f"timestep must be in (0, 0.05] s (RK4 on an ant is unstable above), got {timestep}")
+        if len(subgoal_height) != 2 or not 0 <= subgoal_height[0] < subgoal_height[1]:
+            raise ValueError(f"subgoal_height must be [low, high] with 0 <= low < high (m), got {list(subgoal_height)}")
+        if subgoal_speed <= 0:
+            raise ValueError(f"subgoal_speed must be > 0 (m/s), got {subgoal_speed}")
         if gear <= 0:
             raise ValueError(f"gear must be > 0, got {gear}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
@@ -148,6 +157,7 @@ class AntMazeEnv(EnvBase):
         self.standing_qpos = self._settle()
         n_rows, n_cols = self.walls.shape
         self.half_extent = torch.tensor([n_cols * CELL / 2, n_rows * CELL / 2])
+        self.subgoal_height, self.subgoal_speed = (float(subgoal_height[0]), float(subgoal_height[1])), float(subgoal_speed)
         self.spaces = self._make_spaces(goal_threshold, subgoal_threshold, max_speed)
         self.rng = torch.Generator()
         self._set_seed(seed)
@@ -243,8 +253,8 @@ class AntMazeEnv(EnvBase):
         qvel_hi = torch.tensor([lin] * 3 + [ang] * 3 + [joint] * 8)
         state = Box(torch.cat([qpos_lo, -qvel_hi]), torch.cat([qpos_hi, qvel_hi]))
         goal = Box(-inner, inner.clone())
-        v_max = 3.0  # HAC's subgoal velocity bounds
-        subgoal = Box(torch.tensor([*(-inner).tolist(), 0.0, -v_max, -v_max]), torch.tensor([*inner.tolist(), 1.0, v_max, v_max]))
+        (z_lo, z_hi), v_max = self.subgoal_height, self.subgoal_speed
+        subgoal = Box(torch.tensor([*(-inner).tolist(), z_lo, -v_max, -v_max]), torch.tensor([*inner.tolist(), z_hi, v_max, v_max]))
         action = Box(-torch.ones(self.model.nu), torch.ones(self.model.nu))
         dev = self.device
         return AntSpaces(state.to(dev), goal.to(dev), subgoal.to(dev), action.to(dev),

@@ -22,6 +22,7 @@ def make_ant_maze(e, num_envs, max_steps, seed, device):
                       subgoal_threshold=tuple(e["subgoal_threshold"]), frame_skip=e["frame_skip"],
                       timestep=e["timestep"], pairs=e["pairs"],
                       start_margin=e["start_margin"], goal_margin=e["goal_margin"], max_speed=e["max_speed"],
+                      subgoal_height=tuple(e.get("subgoal_height", (0.0, 1.0))), subgoal_speed=e.get("subgoal_speed", 3.0),
                       gear=e["gear"], seed=seed, device=device)
 
 

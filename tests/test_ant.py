@@ -188,3 +188,14 @@ def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
     assert res.env_steps >= 600
     resumed = load_checkpoint(res.last_checkpoint)
     assert resumed["optim"][2]["n_updates"] > state["optim"][2]["n_updates"]
+
+
+def test_subgoal_height_and_speed_bound_the_subgoal_box():
+    env = AntMazeEnv(num_envs=1, subgoal_height=(0.3, 0.8), subgoal_speed=1.0, seed=0)
+    assert env.spaces.subgoal.low[2:].tolist() == pytest.approx([0.3, -1.0, -1.0])
+    assert env.spaces.subgoal.high[2:].tolist() == pytest.approx([0.8, 1.0, 1.0])
+    assert env.spaces.subgoal_reach(8)[2:].tolist() == pytest.approx([0.5, 2.0, 2.0])  # the whole box
+    with pytest.raises(ValueError, match="subgoal_height must be"):
+        AntMazeEnv(num_envs=1, subgoal_height=(0.8, 0.3))
+    with pytest.raises(ValueError, match="subgoal_speed must be > 0"):
+        AntMazeEnv(num_envs=1, subgoal_speed=0.0)

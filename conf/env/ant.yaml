@@ -22,6 +22,8 @@ env:
   start_margin: 1.0         # m a start keeps from its cell's edges
   goal_margin: 0.5
   max_speed: 1.0            # m/s a torso can reach: bounds how far a relative subgoal may lie
+  subgoal_height: [0.0, 1.0]   # m, the subgoals' torso height range (HAC's)
+  subgoal_speed: 3.0        # m/s, the subgoals' velocity bound (HAC's)
 agent:
   H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 500, 23, 8 for 1-3 layers
   lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
