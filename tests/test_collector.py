@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
@@ -90,3 +91,20 @@ def test_training_with_the_async_evaluator_records_every_test_run(conf_dir, tmp_
     assert walls == sorted(walls) and walls[-1] <= res.wall_time
     best = load_checkpoint(tmp_path / "checkpoints" / "best.pt")
     assert best["counters"]["best_success"] == max(p.success for p in res.curve)
+
+
+def _broken_build():
+    raise ValueError("no test env here")
+
+
+def test_async_evaluator_reports_a_failure_in_its_process():
+    from hac.evaluation import AsyncEvaluator
+
+    ev = AsyncEvaluator(_broken_build, torch.zeros(2, 2), torch.ones(2, 2), max_steps=5)
+    try:
+        ev.submit(0, {})
+        with pytest.raises(RuntimeError, match="evaluator process failed") as e:
+            ev.results(wait=True)
+        assert "no test env here" in str(e.value.__cause__)
+    finally:
+        ev.close()
