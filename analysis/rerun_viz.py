@@ -31,7 +31,7 @@ WALL, TREE, REJECTED, PLAN = (90, 90, 90), (120, 170, 255), (255, 120, 60), (255
 OK, FAIL, GOAL = (40, 220, 90), (230, 40, 40), (255, 40, 200)
 
 
-def make_blueprint(k: int, three_d: bool = False) -> rrb.Blueprint:
+def make_blueprint(k: int, three_d: bool = False, curves: bool = True) -> rrb.Blueprint:
     grow = rrb.VisibleTimeRange("plan_step", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
     maze = rrb.Spatial2DView(name="maze", origin="/", time_ranges=[grow],
                              contents=["maze/walls", f"maze/qmap/layer_{k - 1}", "maze/goal", "episodes/**",
@@ -40,22 +40,26 @@ def make_blueprint(k: int, three_d: bool = False) -> rrb.Blueprint:
               for i in range(k)]
     geo = rrb.Spatial2DView(name="geodesic (oracle)", origin="/", contents=["maze/geodesic", "maze/walls", "maze/goal"])
     extra = [rrb.Spatial3DView(name="torso 3D", origin="/", contents=["world/**", "tests/*/torso3d"])] if three_d else []
-    return rrb.Blueprint(rrb.Horizontal(rrb.Tabs(maze, *layers, geo, *extra), rrb.TimeSeriesView(name="curves", origin="metrics"),
-                                        column_shares=[3, 2]), collapse_panels=False)
+    tabs = rrb.Tabs(maze, *layers, geo, *extra)
+    if not curves:  # an evaluation: no training curves to show
+        return rrb.Blueprint(tabs, collapse_panels=False)
+    return rrb.Blueprint(rrb.Horizontal(tabs, rrb.TimeSeriesView(name="curves", origin="metrics"), column_shares=[3, 2]),
+                         collapse_panels=False)
 
 
 class RerunRecorder:
     """Writes one ``.rrd`` (see the module docstring). ``recording_id``: the MLflow run id, if any."""
 
     def __init__(self, path: str | Path, walls: torch.Tensor, k: int, H: int, per_cell: int = 4,
-                 recording_id: str | None = None, app_id: str = "hac_rrt", to_cells=None, walls_3d=None):
+                 recording_id: str | None = None, app_id: str = "hac_rrt", to_cells=None, walls_3d=None, curves: bool = True):
         """``to_cells``: G -> maze cells (None: G is in cells); ``walls_3d``: ``(centres (n, 3), half
-        sizes (n, 3))`` of the wall boxes in the env's own frame, for a 3D view of torso paths."""
+        sizes (n, 3))`` of the wall boxes in the env's own frame, for a 3D view of torso paths;
+        ``curves``: the layout has a curves panel (training recordings)."""
         self.path, self.k, self.H, self.pc = Path(path), k, H, per_cell
         self.to_cells = to_cells
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        self.rec.save(str(self.path), default_blueprint=make_blueprint(k, walls_3d is not None))
+        self.rec.save(str(self.path), default_blueprint=make_blueprint(k, walls_3d is not None, curves))
         if walls_3d is not None:
             centres, half = (np.asarray(x, dtype=np.float32) for x in walls_3d)
             self.rec.log("world/walls", rr.Boxes3D(centers=centres, half_sizes=half, colors=WALL), static=True)
@@ -77,14 +81,18 @@ class RerunRecorder:
         self.rec.log("maze/geodesic", rr.DepthImage(-geodesic.numpy().astype(np.float32), colormap="viridis",
                                                     depth_range=(float(-np.nanmax(geodesic.numpy())), 0.0)), static=True)
 
-    def log_qmaps(self, step: int, q: torch.Tensor, goal: torch.Tensor, corr: list[float] | None = None) -> None:
-        """``q (k, R, C)``: each layer's map, fixed range [-H, 0] so colours compare across time and layers."""
-        self.rec.set_time("env_steps", sequence=int(step))
+    def log_qmaps(self, step: int | None, q: torch.Tensor, goal: torch.Tensor, corr: list[float] | None = None) -> None:
+        """``q (k, R, C)``: each layer's map, fixed range [-H, 0] so colours compare across time and layers.
+        ``step`` None: static (an evaluation's one set of maps, shown on every timeline)."""
+        static = step is None
+        if not static:
+            self.rec.set_time("env_steps", sequence=int(step))
         for i in range(q.shape[0]):
             self.rec.log(f"maze/qmap/layer_{i}", rr.DepthImage(q[i].numpy().astype(np.float32), colormap="viridis",
-                                                               depth_range=(-float(self.H), 0.0), draw_order=0.0))
-        self.rec.log("maze/goal", rr.Points2D(self.xy(goal.reshape(1, -1)[:, :2]), colors=GOAL, radii=0.4 * self.pc, draw_order=40.0))
-        if corr is not None:
+                                                               depth_range=(-float(self.H), 0.0), draw_order=0.0), static=static)
+        self.rec.log("maze/goal", rr.Points2D(self.xy(goal.reshape(1, -1)[:, :2]), colors=GOAL, radii=0.4 * self.pc, draw_order=40.0),
+                     static=static)
+        if corr is not None and not static:
             self.log_scalars(step, {f"qmap_rank_corr/layer_{i}": c for i, c in enumerate(corr)})
 
     def log_scalars(self, step: int, values: dict[str, float]) -> None:

@@ -162,12 +162,13 @@ def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_
     from analysis.qmap import QMapProbe
     from analysis.rerun_viz import RerunRecorder
 
-    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id)
+    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id,
+                        curves=False)
     rec.first_plan_data = None
     probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell))
     rec.log_geodesic(probe.geodesic)
     q, corr = probe(agent)
-    rec.log_qmaps(0, q, goals[0].cpu(), corr)
+    rec.log_qmaps(None, q, goals[0].cpu(), corr)  # static: visible beside the trees on the plan_step timeline
     n = int(cfg.viz.episodes)
 
     def on_plan(b, plan, planner_):

@@ -160,3 +160,5 @@ def test_evaluation_with_viz_rerun_records_every_episode(conf_dir, tmp_path):
         for part in ("tree/edges", "plan", "path"):
             assert f"/episodes/{e}/{part}" in chunks
     assert "/maze/qmap/layer_2" in chunks
+    # the Q-maps are static, so they show beside the trees on the plan_step timeline
+    assert all(c.is_static for c in RrdReader(str(rrd)).stream() if str(c.entity_path).startswith("/maze/qmap"))
