@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -165,6 +167,18 @@ class Trainer:
         return metrics
 
     def run(self) -> TrainResult:
+        """Train; SIGTERM (a scheduler's stop, or ``kill``) ends the run like Ctrl-C: ``last.pt`` is
+        written and the MLflow run is closed as KILLED."""
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            return self._run()
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+
+    def _run(self) -> TrainResult:
         bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
                    dynamic_ncols=True)
         success = self.curve[-1].success if self.curve else float("nan")
@@ -234,3 +248,7 @@ class Trainer:
                 self.viz.close(self.tracker)
             self.tracker.close(status)
         return TrainResult(self.curve, self.env_steps, self.wall_time, self.best_success, last, self.tracker.run_id)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
