@@ -6,7 +6,6 @@ import json
 import shutil
 
 import matplotlib.image as mpimg
-import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
@@ -30,7 +29,8 @@ def test_training_recording_opens_in_the_viewer_with_its_layout(conf_dir, tmp_pa
     assert {v["name"] for v in report["views"]} == {"maze", "Q layer 0", "Q layer 1", "Q layer 2", "geodesic (oracle)", "curves"}
     assert report["time_cursor"] == {"timeline": "env_steps", "time": cfg.train.total_steps}
     q0 = mpimg.imread(out / report["screenshots"]["Q layer 0"])[..., :3]
-    colours = np.unique((q0 * 255).astype(np.uint8).reshape(-1, 3), axis=0)
-    assert len(colours) > 20  # a colour-mapped Q-map, not just the background, walls and goal
+    # a colour-mapped Q-map fills the view; without it ~94% of the pixels are the dark background
+    # (a colour count is no test: the goal's and walls' anti-aliased edges alone give ~200 colours)
+    assert (q0.max(-1) < 0.1).mean() < 0.5
     whole = mpimg.imread(out / "viewer.png")
     assert whole.shape[0] > 500 and whole.std() > 0.05
