@@ -92,7 +92,8 @@ class AntMazeEnv(EnvBase):
     Gymnasium's 0.01 s steps. A flip also sets ``failed``: the trainer turns it into a terminal -H
     transition for every layer (nothing else in HAC's rewards tells the agent a flip is bad).
     ``gear``: the motors' gear (torque per unit of control). Gymnasium's ant has 150, which flips
-    every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant had 15.
+    every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant has 16,
+    the default: trained gaits at 30 still flipped.
     ``subgoal_height`` / ``subgoal_speed``: the subgoal box's torso height range (m) and velocity
     bound (m/s); the defaults (0-1 m, 3 m/s) are HAC's. Subgoals the layer below can only meet by
     jumping or running flip ants.
@@ -113,7 +114,7 @@ class AntMazeEnv(EnvBase):
         max_speed: float = 1.0,
         subgoal_height: Sequence[float] = (0.0, 1.0),
         subgoal_speed: float = 3.0,
-        gear: float = 30.0,
+        gear: float = 16.0,
         seed: int | None = None,
         device: str | torch.device = "cpu",
     ):

@@ -153,9 +153,9 @@ def test_horizon_presets_span_an_episode():
     assert horizon_for(1000, 3) == 10 and horizon_for(125, 3) == 5
 
 
-@pytest.mark.parametrize("name", ["ant", "ant_reacher"])
-def test_ant_configs_give_h_per_layers(conf_dir, name):
-    for layers, H in ((2, 23), (3, 8)):
+@pytest.mark.parametrize("name, horizons", [("ant", ((2, 27), (3, 9))), ("ant_reacher", ((2, 23), (3, 8)))])
+def test_ant_configs_give_h_per_layers(conf_dir, name, horizons):
+    for layers, H in horizons:  # four rooms: 700 actions (HAC's), the reacher 500
         with initialize_config_dir(conf_dir, version_base="1.3"):
             cfg = compose("train", overrides=[f"env={name}", f"layers={layers}"])
         assert cfg.agent.H == H and H**layers >= cfg.env.max_steps

@@ -12,10 +12,12 @@ env:
     - "1000001"
     - "1001001"
     - "1111111"
-  max_steps: 500            # actions per episode (150 s)
+  max_steps: 700            # actions per episode (210 s), as HAC's ant four rooms: at 500 a trained ant
+                            # (~0.2 m/s) timed out on the longer room pairs (geodesic median 14 m, p90 19 m)
   frame_skip: 15            # MuJoCo steps per action: 15 x 0.02 s = 0.3 s, as HAC's ant (0.1 s gave layer 0 windows too short to move)
   timestep: 0.02            # s per MuJoCo step (RK4), as HAC's ant; Gymnasium's 0.01 s is twice the simulation cost
-  gear: 30                  # motor gear: Gymnasium's 150 flips every ant within 15 s of random actions; HAC's ant had 15
+  gear: 16                  # motor gear, HAC's ant's: Gymnasium's 150 flips every ant within 15 s of random actions,
+                            # and trained gaits at 30 still flipped (all failures); at 16 none did
   goal_threshold: 0.5       # m, on x and y
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
   pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere
@@ -25,7 +27,7 @@ env:
   subgoal_height: [0.0, 1.0]   # m, the subgoals' torso height range (HAC's)
   subgoal_speed: 3.0        # m/s, the subgoals' velocity bound (HAC's)
 agent:
-  H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 500, 23, 8 for 1-3 layers
+  H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 700, 27, 9 for 1-3 layers
   lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
   lr_critic: 1.0e-3
   batch_size: 256

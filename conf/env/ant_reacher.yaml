@@ -14,5 +14,6 @@ env:
     - "100001"
     - "111111"
   pairs: uniform
+  max_steps: 500            # HAC's ant reacher (H 8 for 3 layers, 23 for 2)
 train:
   total_steps: 1_500_000
