@@ -94,6 +94,11 @@ def validate(cfg: DictConfig) -> None:
     _require(t.stop_success is None or 0 < t.stop_success <= 1, f"train.stop_success must be null or in (0, 1], got {t.stop_success!r}")
     _require(t.max_wall_time is None or t.max_wall_time > 0, f"train.max_wall_time must be null or > 0 seconds, got {t.max_wall_time!r}")
     _require(t.collector in ("sync", "async"), f"train.collector must be sync or async, got {t.collector!r}")
+    w = t.get("collector_workers", 1)
+    _require(_is_int(w) and w >= 1, f"train.collector_workers must be an integer >= 1, got {w!r}")
+    _require(w == 1 or t.collector == "async",
+             f"train.collector_workers={w} needs train.collector=async (the sync collector runs in this process)")
+    _require(t.num_envs % w == 0, f"train.num_envs ({t.num_envs}) must be a multiple of train.collector_workers ({w})")
     _require(t.evaluator in ("inline", "async"), f"train.evaluator must be inline or async, got {t.evaluator!r}")
     _require(isinstance(t.stacked_updates, bool), f"train.stacked_updates must be true or false, got {t.stacked_updates!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")

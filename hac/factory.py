@@ -22,9 +22,13 @@ def episode_limit(cfg: DictConfig) -> int:
 
 
 def updates_per_layer(cfg: DictConfig) -> list[int]:
-    """``train.updates_per_batch`` as one count per layer (an int applies to every layer)."""
+    """``train.updates_per_batch`` as one count per layer (an int applies to every layer), per batch
+    the trainer receives: with N async collector workers a batch holds 1/N of the frames, and gets
+    1/N of the updates (rounded up), so the updates per env step stay the same."""
     u = cfg.train.updates_per_batch
-    return [int(u)] * int(cfg.layers) if isinstance(u, int) else [int(x) for x in u]
+    per_layer = [int(u)] * int(cfg.layers) if isinstance(u, int) else [int(x) for x in u]
+    workers = int(cfg.train.get("collector_workers", 1)) if cfg.train.collector == "async" else 1
+    return [-(-x // workers) for x in per_layer]
 
 
 def make_env(cfg: DictConfig, num_envs: int, seed: int):
@@ -71,10 +75,13 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
     worker process builds its own env and acting copy of the hierarchy from the config, steps them
     while this process runs the updates, and receives the new weights through shared memory after
     each batch (``update_policy_weights_``). HAC is off-policy: the data is at most one batch stale.
+    ``train.collector_workers`` = N > 1 splits the envs over N such workers (each yields its own
+    batches of ``num_envs / N`` envs, so a batch is ``frames_per_batch / N`` frames): on 2+ cores the
+    MuJoCo ant's physics, not the updates, is what one worker is short of.
     The worker's env and exploration streams are seeded from ``seed`` and the start step (a resumed
     run draws new ones), so async runs depend on timing and are not bit-reproducible.
     """
-    kind = cfg.train.collector
+    kind, workers = cfg.train.collector, int(cfg.train.get("collector_workers", 1))
     if kind == "sync":
         def make_sync(start_step: int):
             from torchrl.collectors import Collector
@@ -90,14 +97,14 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
         from torchrl.collectors import MultiAsyncCollector
         from torchrl.weight_update import SharedMemWeightSyncScheme
 
-        seed = int(cfg.seed) + 1_000 + int(start_step)
+        seeds = [int(cfg.seed) + 1_000 + int(start_step) + 100_003 * w for w in range(workers)]
         scheme = SharedMemWeightSyncScheme(atomic=True)
         try:
             collector = MultiAsyncCollector(
-                [functools.partial(_worker_env, plain, env.batch_size.numel(), seed)], policy=policy,
-                policy_factory=[functools.partial(_worker_policy, plain, seed)], weight_sync_schemes={"policy": scheme},
-                frames_per_batch=frames_per_batch, total_frames=-1, reset_at_each_iter=True,
-                num_threads=int(cfg.num_threads))
+                [functools.partial(_worker_env, plain, env.batch_size.numel() // workers, s) for s in seeds], policy=policy,
+                policy_factory=[functools.partial(_worker_policy, plain, s) for s in seeds],
+                weight_sync_schemes={"policy": scheme}, frames_per_batch=frames_per_batch // workers, total_frames=-1,
+                reset_at_each_iter=True, num_threads=int(cfg.num_threads))
         except BaseException:  # e.g. Ctrl-C while the worker starts
             scheme.shutdown()
             raise

@@ -44,6 +44,42 @@ def test_async_worker_receives_new_weights(conf_dir):
         collector.shutdown()
 
 
+def test_two_collector_workers_split_the_envs_and_both_get_new_weights(conf_dir):
+    cfg = _cfg(conf_dir, ["train.collector_workers=2"])
+    env = make_env(cfg, 4, 0)
+    agent = make_agent(cfg, env.spaces, 0)
+    policy = make_policy(cfg, agent, 0)
+    collector = make_collector_factory(cfg, env, policy, 40)(0)
+    try:
+        batches = iter(collector)
+        a, b = next(batches), next(batches)
+        assert a.shape == b.shape == (2, 10)  # each worker: half the envs, half the frames
+        assert not torch.equal(a[keys.OBS][:, 0], b[keys.OBS][:, 0])  # two workers, seeded apart
+        net = agent.layers[0].actor.net
+        with torch.no_grad():
+            net.weights[-1].zero_()
+            net.biases[-1].fill_(math.atanh(0.5))
+        collector.update_policy_weights_()
+        for _ in range(4):  # up to two batches per worker collected while the weights arrived
+            next(batches)
+        for _ in range(4):
+            after = next(batches)
+            torch.testing.assert_close(after[keys.ACTION], torch.full_like(after[keys.ACTION], 0.5))
+    finally:
+        collector.shutdown()
+
+
+def test_two_collector_workers_keep_the_updates_per_env_step(conf_dir, tmp_path):
+    # 4 envs x 10 steps a batch, split over 2 workers: 20 frames a batch, ceil(5 / 2) = 3 updates each
+    res = train_from_config(_cfg(conf_dir, ["train.collector_workers=2", "train.total_steps=400",
+                                            "train.learning_starts=100", "train.eval_every=400",
+                                            "train.eval_episodes=2"]), tmp_path)
+    assert res.env_steps == 400
+    batches_updated = 400 // 20 - 100 // 20 + 1
+    state = load_checkpoint(res.last_checkpoint)
+    assert [o["n_updates"] for o in state["optim"]] == [3 * batches_updated] * 2
+
+
 def test_async_training_runs_and_checkpoints(conf_dir, tmp_path):
     res = train_from_config(_cfg(conf_dir, ["train.total_steps=600", "train.learning_starts=100",
                                             "train.eval_every=300", "train.eval_episodes=4"]), tmp_path)

@@ -53,6 +53,9 @@ def test_debug_config_shrinks_the_run(conf_dir):
     ("train.updates_per_batch=[1,2]", "a list of 3 of them (one per layer)"),
     ("env=ant env.timestep=0.1", "env.timestep must be in (0, 0.05] s, got 0.1"),
     ("env=ant env.gear=0", "env.gear must be > 0"),
+    ("train.collector_workers=0", "train.collector_workers must be an integer >= 1, got 0"),
+    ("train.collector=sync train.collector_workers=2", "needs train.collector=async"),
+    ("train.num_envs=63 train.collector_workers=2", "must be a multiple of train.collector_workers (2)"),
 ])
 def test_bad_values_fail_with_a_clear_message(conf_dir, override, msg):
     cfg = _compose(conf_dir, override.split())
@@ -68,6 +71,8 @@ def test_updates_per_batch_per_layer(conf_dir):
     cfg = _compose(conf_dir, ["layers=2", "train.updates_per_batch=[5,9]"])
     validate(cfg)
     assert updates_per_layer(cfg) == [5, 9]
+    cfg = _compose(conf_dir, ["layers=2", "train.updates_per_batch=[5,8]", "train.collector_workers=2"])
+    assert updates_per_layer(cfg) == [3, 4]  # each worker's batch is half of one: half the updates, rounded up
 
 
 def test_td3_needs_two_critics(conf_dir):
