@@ -65,10 +65,13 @@ def build_model(rows: Sequence[str]) -> mujoco.MjModel:
         os.remove(xml_path)
 
 
-def flipped(qpos: torch.Tensor) -> torch.Tensor:
-    """``(..., 15) -> (...)``: the torso's up axis points below the horizon (quaternion w, x, y, z)."""
+def flipped(qpos: torch.Tensor, min_up: float = 0.0, max_height: float | None = None) -> torch.Tensor:
+    """``(..., 15) -> (...)``: the ant has failed: its torso's up axis has a vertical component below
+    ``min_up`` (0: it points below the horizon; 0.5: tilted over 60 degrees; quaternion w, x, y, z),
+    or, with ``max_height``, the torso is higher than that (m: a jump, as Gymnasium's ``healthy_z_range``)."""
     qx, qy = qpos[..., 4], qpos[..., 5]
-    return 1 - 2 * (qx**2 + qy**2) < 0
+    out = 1 - 2 * (qx**2 + qy**2) < min_up
+    return out if max_height is None else out | (qpos[..., 2] > max_height)
 
 
 class MetricGeodesic:
@@ -94,6 +97,9 @@ class AntMazeEnv(EnvBase):
     ``gear``: the motors' gear (torque per unit of control). Gymnasium's ant has 150, which flips
     every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant has 16,
     the default: trained gaits at 30 still flipped.
+    ``fail_up`` / ``fail_height``: the episode also ends as a failure once the torso's up axis has a
+    vertical component below ``fail_up`` (default 0: flipped over) or the torso rises above
+    ``fail_height`` m (default none), so a gait that tilts or hops is cut short and penalised.
     ``subgoal_height`` / ``subgoal_speed``: the subgoal box's torso height range (m) and velocity
     bound (m/s); the defaults (0-1 m, 3 m/s) are HAC's. Subgoals the layer below can only meet by
     jumping or running flip ants.
@@ -115,6 +121,8 @@ class AntMazeEnv(EnvBase):
         subgoal_height: Sequence[float] = (0.0, 1.0),
         subgoal_speed: float = 3.0,
         gear: float = 16.0,
+        fail_up: float = 0.0,
+        fail_height: float | None = None,
         seed: int | None = None,
         device: str | torch.device = "cpu",
     ):
@@ -141,6 +149,11 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"subgoal_speed must be > 0 (m/s), got {subgoal_speed}")
         if gear <= 0:
             raise ValueError(f"gear must be > 0, got {gear}")
+        if not -1 <= fail_up < 1:
+            raise ValueError(f"fail_up must be in [-1, 1) (the up axis' vertical component; 0: flipped), got {fail_up}")
+        if fail_height is not None and fail_height <= 0.6:
+            raise ValueError(f"fail_height must be null or above the standing torso height (~0.6 m), got {fail_height}")
+        self.fail_up, self.fail_height = float(fail_up), None if fail_height is None else float(fail_height)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.rows = list(maze)
         self.walls = parse_maze(self.rows)  # (n_rows, n_cols) bool, on the CPU
@@ -331,7 +344,7 @@ class AntMazeEnv(EnvBase):
         self._steps += 1
         s = self._state()
         success = reached(s[:, :2], self._goal, self.spaces.goal_threshold.cpu())
-        fell = flipped(s[:, : self.model.nq]) & ~success
+        fell = flipped(s[:, : self.model.nq], self.fail_up, self.fail_height) & ~success
         truncated = ((self._steps >= self.max_steps) & ~success) | fell
         out = self._obs(fell)
         out.update({

@@ -23,7 +23,8 @@ def make_ant_maze(e, num_envs, max_steps, seed, device):
                       timestep=e["timestep"], pairs=e["pairs"],
                       start_margin=e["start_margin"], goal_margin=e["goal_margin"], max_speed=e["max_speed"],
                       subgoal_height=tuple(e.get("subgoal_height", (0.0, 1.0))), subgoal_speed=e.get("subgoal_speed", 3.0),
-                      gear=e["gear"], seed=seed, device=device)
+                      gear=e["gear"], fail_up=e.get("fail_up", 0.0), fail_height=e.get("fail_height"),
+                      seed=seed, device=device)
 
 
 ENVS = {"four_rooms": make_point_maze, "point_maze": make_point_maze, "ant": make_ant_maze, "ant_reacher": make_ant_maze}

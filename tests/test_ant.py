@@ -102,6 +102,27 @@ def test_flipped_reads_the_torso_up_axis():
     assert flipped(q).tolist() == [False, True, False, False]
     q[3, 3:7] = torch.tensor([0.3, 0.8, 0.5, 0.1]) / torch.tensor([0.3, 0.8, 0.5, 0.1]).norm()
     assert flipped(q).tolist()[3] is True
+    # tilted 45 degrees about x (up axis' vertical component cos 45 = 0.71): fails only below a 0.75 bound
+    tilt = torch.zeros(1, 15)
+    tilt[0, 2], tilt[0, 3:7] = 0.55, torch.tensor([math.cos(math.pi / 8), math.sin(math.pi / 8), 0, 0])
+    assert [bool(flipped(tilt, m)) for m in (0.0, 0.7, 0.72, 0.75)] == [False, False, True, True]
+    high = tilt.clone()
+    high[0, 2] = 1.1
+    assert not bool(flipped(high, 0.5)) and bool(flipped(high, 0.5, 1.0)) and not bool(flipped(tilt, 0.5, 1.0))
+
+
+def test_fail_up_ends_a_tilted_ant_as_failed():
+    env = AntMazeEnv(num_envs=2, max_steps=5, fail_up=0.9, seed=0)
+    td = env.reset()
+    d = env._data[1]
+    d.qpos[3:7] = (math.cos(math.pi / 6), math.sin(math.pi / 6), 0, 0)  # tilted 60 degrees: up axis z = 0.5
+    d.qpos[2] = 1.0  # well off the floor: still tilted after one action
+    mujoco.mj_forward(env.model, d)
+    nxt = env.step(td.set(keys.ACTION, torch.zeros(2, 8)))["next"]
+    assert nxt[keys.FAILED].squeeze(-1).tolist() == [False, True]
+    assert nxt[keys.TRUNCATED].squeeze(-1).tolist() == [False, True]
+    with pytest.raises(ValueError, match="fail_height must be null or above"):
+        AntMazeEnv(num_envs=1, fail_height=0.3)
 
 
 def test_room_pairs_start_and_goal_in_different_rooms(env):

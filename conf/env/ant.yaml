@@ -18,6 +18,8 @@ env:
   timestep: 0.02            # s per MuJoCo step (RK4), as HAC's ant; Gymnasium's 0.01 s is twice the simulation cost
   gear: 16                  # motor gear, HAC's ant's: Gymnasium's 150 flips every ant within 15 s of random actions,
                             # and trained gaits at 30 still flipped (all failures); at 16 none did
+  fail_up: 0.0               # the episode fails once the torso's up axis' vertical component drops below this (0: flipped)
+  fail_height: null         # ... or the torso rises above this (m; null: never), as Gymnasium's healthy_z_range
   goal_threshold: 0.5       # m, on x and y
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
   pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere
