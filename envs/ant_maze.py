@@ -31,11 +31,11 @@ from envs.grid_maze import is_free, parse_maze, room_labels
 from envs.spaces import AntSpaces, Box, reached
 from hac import keys
 
-CELL = 4.0  # AntMaze's fixed cell size (m)
+CELL = 4.0  # AntMaze's cell size (m); its constructor fixes it, our model takes any (``cell``)
 WALL_HEIGHT = 0.5  # AntMaze's maze_height (in cells)
 
-# HAC's ant four rooms: four 2x2-cell rooms (8 m x 8 m), one 4 m door between each pair of
-# neighbours, 20 m x 20 m inside the outer wall.
+# HAC's ant four rooms: four 2x2-cell rooms, one 1-cell door between each pair of neighbours
+# (with 3 m cells, as conf/env/ant.yaml: 6 m rooms, 3 m doors, 15 m inside the outer wall).
 ANT_FOUR_ROOMS: tuple[str, ...] = (
     "1111111",
     "1001001",
@@ -51,14 +51,14 @@ ANT_MAZES: dict[str, tuple[str, ...]] = {"four_rooms": ANT_FOUR_ROOMS, "open": A
 PAIRS = ("rooms", "uniform")
 
 
-def build_model(rows: Sequence[str]) -> mujoco.MjModel:
-    """AntMaze's MuJoCo model (Gymnasium's ant.xml plus the maze's wall boxes) for ``rows``."""
+def build_model(rows: Sequence[str], cell: float = CELL) -> mujoco.MjModel:
+    """AntMaze's MuJoCo model (Gymnasium's ant.xml plus the maze's wall boxes) for ``rows``, ``cell`` m a cell."""
     from gymnasium.envs.mujoco import ant_v5
     from gymnasium_robotics.envs.maze.maze_v4 import Maze
 
     ant_xml = os.path.join(os.path.dirname(ant_v5.__file__), "assets", "ant.xml")
     maze_map = [[1 if c in "1#" else 0 for c in row] for row in rows]
-    _, xml_path = Maze.make_maze(ant_xml, maze_map, CELL, WALL_HEIGHT)
+    _, xml_path = Maze.make_maze(ant_xml, maze_map, cell, WALL_HEIGHT)
     try:
         return mujoco.MjModel.from_xml_path(xml_path)
     finally:
@@ -97,6 +97,7 @@ class AntMazeEnv(EnvBase):
     ``gear``: the motors' gear (torque per unit of control). Gymnasium's ant has 150, which flips
     every ant within 15 s of uniform random actions (and so does exploration); HAC's own ant has 16,
     the default: trained gaits at 30 still flipped.
+    ``cell``: the side of a map cell (m); AntMaze fixes 4, HAC's four rooms is about 3 (16.5 m across).
     ``fail_up`` / ``fail_height``: the episode also ends as a failure once the torso's up axis has a
     vertical component below ``fail_up`` (default 0: flipped over) or the torso rises above
     ``fail_height`` m (default none), so a gait that tilts or hops is cut short and penalised.
@@ -121,6 +122,7 @@ class AntMazeEnv(EnvBase):
         subgoal_height: Sequence[float] = (0.0, 1.0),
         subgoal_speed: float = 3.0,
         gear: float = 16.0,
+        cell: float = CELL,
         fail_up: float = 0.0,
         fail_height: float | None = None,
         seed: int | None = None,
@@ -139,8 +141,11 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {list(subgoal_threshold)}")
         if pairs not in PAIRS:
             raise ValueError(f"pairs must be one of {PAIRS}, got {pairs!r}")
-        if not 0 <= start_margin < CELL / 2 or not 0 <= goal_margin < CELL / 2:
-            raise ValueError(f"start_margin and goal_margin must be in [0, {CELL / 2}) m, got {start_margin}, {goal_margin}")
+        if not cell > 0:
+            raise ValueError(f"cell must be > 0 m, got {cell}")
+        self.cell = float(cell)
+        if not 0 <= start_margin < self.cell / 2 or not 0 <= goal_margin < self.cell / 2:
+            raise ValueError(f"start_margin and goal_margin must be in [0, {self.cell / 2}) m, got {start_margin}, {goal_margin}")
         if not 0 < timestep <= 0.05:
             raise ValueError(f"timestep must be in (0, 0.05] s (RK4 on an ant is unstable above), got {timestep}")
         if len(subgoal_height) != 2 or not 0 <= subgoal_height[0] < subgoal_height[1]:
@@ -164,13 +169,13 @@ class AntMazeEnv(EnvBase):
         # not "self.frame_skip": TorchRL wraps an env with that attribute in a step-repeating transform
         self.max_steps, self.mujoco_steps, self.pairs = max_steps, frame_skip, pairs
         self.start_margin, self.goal_margin = start_margin, goal_margin
-        self.model = build_model(self.rows)
+        self.model = build_model(self.rows, self.cell)
         self.model.actuator_gear[:, 0] = gear
         self.model.opt.timestep = timestep
         self._data = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.standing_qpos = self._settle()
         n_rows, n_cols = self.walls.shape
-        self.half_extent = torch.tensor([n_cols * CELL / 2, n_rows * CELL / 2])
+        self.half_extent = torch.tensor([n_cols * self.cell / 2, n_rows * self.cell / 2])
         self.subgoal_height, self.subgoal_speed = (float(subgoal_height[0]), float(subgoal_height[1])), float(subgoal_speed)
         self.spaces = self._make_spaces(goal_threshold, subgoal_threshold, max_speed)
         self.rng = torch.Generator()
@@ -186,12 +191,12 @@ class AntMazeEnv(EnvBase):
     def cell_to_xy(self, cell: torch.Tensor) -> torch.Tensor:
         """``(..., 2)`` (row, col) cell coordinates (floats; a cell's centre is +0.5) -> ``(..., 2)`` (x, y) m."""
         n_rows, n_cols = self.walls.shape
-        return torch.stack([cell[..., 1] * CELL - n_cols * CELL / 2, n_rows * CELL / 2 - cell[..., 0] * CELL], -1)
+        return torch.stack([cell[..., 1] * self.cell - n_cols * self.cell / 2, n_rows * self.cell / 2 - cell[..., 0] * self.cell], -1)
 
     def xy_to_cell(self, xy: torch.Tensor) -> torch.Tensor:
         """``(..., 2)`` (x, y) m -> ``(..., 2)`` (row, col) cell coordinates, the inverse of ``cell_to_xy``."""
         n_rows, n_cols = self.walls.shape
-        return torch.stack([(n_rows * CELL / 2 - xy[..., 1]) / CELL, (xy[..., 0] + n_cols * CELL / 2) / CELL], -1)
+        return torch.stack([(n_rows * self.cell / 2 - xy[..., 1]) / self.cell, (xy[..., 0] + n_cols * self.cell / 2) / self.cell], -1)
 
     to_cells = xy_to_cell  # the names the Q-maps and recordings use (G -> cells, cells -> G)
     from_cells = cell_to_xy
@@ -200,7 +205,7 @@ class AntMazeEnv(EnvBase):
     def geodesic(self) -> MetricGeodesic:
         """Shortest-path distance (m) between positions (x, y) around the wall cells (built on first use)."""
         if self._geodesic is None:
-            self._geodesic = MetricGeodesic(GeodesicDistance(self.walls), self.xy_to_cell, CELL)
+            self._geodesic = MetricGeodesic(GeodesicDistance(self.walls), self.xy_to_cell, self.cell)
         return self._geodesic
 
     def wall_boxes(self) -> tuple[np.ndarray, np.ndarray]:
@@ -214,7 +219,7 @@ class AntMazeEnv(EnvBase):
 
     def _sample_in_cells(self, cells: torch.Tensor, margin: float, generator: torch.Generator) -> torch.Tensor:
         u = torch.rand(cells.shape[0], 2, generator=generator)
-        inside = margin / CELL + u * (1 - 2 * margin / CELL)
+        inside = margin / self.cell + u * (1 - 2 * margin / self.cell)
         return self.cell_to_xy(cells.float() + inside)
 
     def _cells(self, room: int | None = None) -> torch.Tensor:
@@ -260,7 +265,7 @@ class AntMazeEnv(EnvBase):
         return q
 
     def _make_spaces(self, goal_threshold: float, subgoal_threshold: Sequence[float], max_speed: float) -> AntSpaces:
-        inner = self.half_extent - CELL  # the free area lies inside the outer wall
+        inner = self.half_extent - self.cell  # the free area lies inside the outer wall
         lin, ang, joint = 4.0, 10.0, 20.0  # velocity scales (normalisation only)
         qpos_hi = torch.tensor([*inner.tolist(), 1.0, 1, 1, 1, 1, *[1.5] * 8])
         qpos_lo = torch.tensor([*(-inner).tolist(), 0.0, -1, -1, -1, -1, *[-1.5] * 8])

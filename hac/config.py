@@ -52,6 +52,7 @@ def validate(cfg: DictConfig) -> None:
         _require(e.pairs in PAIRS, f"env.pairs must be one of {PAIRS}, got {e.pairs!r}")
         _require(e.max_speed > 0, f"env.max_speed must be > 0 (m/s), got {e.max_speed!r}")
         _require(e.gear > 0, f"env.gear must be > 0 (the motors' torque per unit of control), got {e.gear!r}")
+        _require(e.get("cell", 4.0) > 0, f"env.cell must be > 0 m, got {e.get('cell')!r}")
         fu, fh = e.get("fail_up", 0.0), e.get("fail_height")
         _require(-1 <= fu < 1, f"env.fail_up must be in [-1, 1) (the up axis' vertical component; 0: flipped), got {fu!r}")
         _require(fh is None or fh > 0.6, f"env.fail_height must be null or above the standing torso height (~0.6 m), got {fh!r}")

@@ -24,10 +24,13 @@ def test_specs(maze):
     check_env_specs(AntMazeEnv(maze, num_envs=2, max_steps=20, pairs="uniform", seed=0))
 
 
-def test_cells_and_walls_match_antmaze(env):
+@pytest.mark.parametrize("cell", [CELL, 3.0])
+def test_cells_and_walls_match_antmaze(cell):
     from gymnasium_robotics.envs.maze.maze_v4 import Maze
 
-    maze = Maze([[int(c) for c in row] for row in ANT_FOUR_ROOMS], CELL, 0.5)
+    env = AntMazeEnv(num_envs=1, max_steps=5, cell=cell, seed=0)
+    maze = Maze([[int(c) for c in row] for row in ANT_FOUR_ROOMS], cell, 0.5)
+    assert env.half_extent.tolist() == [3.5 * cell] * 2 and env.spaces.goal.high.tolist() == [2.5 * cell] * 2
     for r, c in [(1, 1), (2, 3), (5, 5), (3, 2)]:
         ours = env.cell_to_xy(torch.tensor([r + 0.5, c + 0.5]))
         assert ours.tolist() == pytest.approx(maze.cell_rowcol_to_xy([r, c]).tolist())
@@ -39,6 +42,12 @@ def test_cells_and_walls_match_antmaze(env):
     assert len(blocks) == len(walls) == sum(row.count("1") for row in ANT_FOUR_ROOMS)
     for r, c in walls:
         assert blocks[f"block_{r}_{c}"].tolist() == pytest.approx(env.cell_to_xy(torch.tensor([r + 0.5, c + 0.5])).tolist())
+    sizes = {tuple(x) for x in env.wall_boxes()[1][:, :2].round(decimals=6).tolist()}
+    assert sizes == {(cell / 2, cell / 2)}  # each box fills its cell
+    # one door (a cell) apart: the geodesic from room centre to room centre goes through it
+    a, b = env.cell_to_xy(torch.tensor([[1.5, 1.5]])), env.cell_to_xy(torch.tensor([[1.5, 4.5]]))
+    in_cells = float(env.geodesic.cells(torch.tensor([[1.5, 1.5]]), torch.tensor([[1.5, 4.5]])))
+    assert in_cells > 3 and float(env.geodesic(a, b)) == pytest.approx(in_cells * cell)
 
 
 def test_space_mappings(env):

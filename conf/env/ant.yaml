@@ -3,7 +3,9 @@
 # maze, python train.py env=ant layers=3. Also sets the agent and training values this task needs.
 env:
   name: ant
-  # rows top to bottom, '1' wall, '0' free; each cell is 4 m (AntMaze's fixed size)
+  # rows top to bottom, '1' wall, '0' free; cell m a side: 3 gives HAC's four rooms (6 m rooms, 3 m doors,
+  # 15 m inside the walls; HAC's is 16.5 m). AntMaze's 4 m (20 m inside) left the ants at 0% through 700k steps.
+  cell: 3.0
   map:
     - "1111111"
     - "1001001"
