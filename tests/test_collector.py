@@ -20,12 +20,16 @@ def _cfg(conf_dir, extra=()):
         return compose("train", overrides=[*QUIET, *extra])
 
 
-def test_async_worker_receives_new_weights(conf_dir):
-    cfg = _cfg(conf_dir)
+def _agent_and_async_collector(cfg):
+    """An agent and an async collector of 4 envs x 10 steps a batch acting with its weights."""
     env = make_env(cfg, 4, 0)
     agent = make_agent(cfg, env.spaces, 0)
-    policy = make_policy(cfg, agent, 0)
-    collector = make_collector_factory(cfg, env, policy, 40)(0)
+    return agent, make_collector_factory(cfg, env, make_policy(cfg, agent, 0), 40)(0)
+
+
+def test_async_worker_receives_new_weights(conf_dir):
+    cfg = _cfg(conf_dir)
+    agent, collector = _agent_and_async_collector(cfg)
     try:
         batches = iter(collector)
         first = next(batches)
@@ -46,10 +50,7 @@ def test_async_worker_receives_new_weights(conf_dir):
 
 def test_two_collector_workers_split_the_envs_and_both_get_new_weights(conf_dir):
     cfg = _cfg(conf_dir, ["train.collector_workers=2"])
-    env = make_env(cfg, 4, 0)
-    agent = make_agent(cfg, env.spaces, 0)
-    policy = make_policy(cfg, agent, 0)
-    collector = make_collector_factory(cfg, env, policy, 40)(0)
+    agent, collector = _agent_and_async_collector(cfg)
     try:
         batches = iter(collector)
         a, b = next(batches), next(batches)
