@@ -58,6 +58,8 @@ def validate(cfg: DictConfig) -> None:
         _require(fh is None or fh > 0.6, f"env.fail_height must be null or above the standing torso height (~0.6 m), got {fh!r}")
 
     a = cfg.agent
+    _require(isinstance(a.get("relative_inputs", False), bool),
+             f"agent.relative_inputs must be true or false, got {a.get('relative_inputs')!r}")
     _require(_is_int(a.H) and a.H >= 1, f"agent.H must be an integer >= 1, got {a.H!r}")
     _require(a.algo in ALGOS, f"agent.algo must be one of {ALGOS}, got {a.algo!r}")
     _require(_is_int(a.n_critics) and a.n_critics >= 1, f"agent.n_critics must be >= 1, got {a.n_critics!r}")

@@ -48,8 +48,18 @@ def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
             generator=torch.Generator().manual_seed(seed + 100 + i),  # replay sampling draws CPU indices
             reach=spaces.subgoal_reach(a.H**i) if (i > 0 and a.relative_subgoals) else None,
             f_state_to_action=spaces.f_state_to_subgoal, fourier_freqs=tuple(a.fourier_freqs),
+            relative=_relative_inputs(spaces, i, k, int(a.H)) if a.get("relative_inputs", False) else None,
         ))
     return HACAgent(layers, spaces, a.H)
+
+
+def _relative_inputs(spaces, i: int, k: int, H: int) -> tuple:
+    """Layer i's relative goal input: goal position (in G) minus the state's, per the distance its
+    H ** (i + 1) primitive steps can cover (at most the goal box's half range)."""
+    top = i == k - 1
+    f_goal_pos = (lambda g: g) if top else spaces.f_subgoal_to_goal
+    scale = torch.minimum(spaces.subgoal_reach(H ** (i + 1))[:2], spaces.goal.half_range)
+    return spaces.f_state_to_goal, f_goal_pos, scale
 
 
 def make_policy(cfg: DictConfig, agent: HACAgent, seed: int) -> HierarchicalPolicy:

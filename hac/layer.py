@@ -20,6 +20,8 @@ class HACLayer(nn.Module):
 
     ``goal_box`` is G for the top layer and V below; ``action_box`` is A for layer 0 and V above.
     ``reach`` (with ``f_state_to_action``) makes subgoals relative to the state: see ``Actor``.
+    ``relative`` ``(f_state_pos, f_goal_pos, scale)`` also feeds the networks the goal's position
+    relative to the state's (``networks._inputs``).
     ``target_tau`` None means no target networks (as in the original HAC); a value in (0, 1]
     keeps Polyak-averaged copies (TD3 uses 0.005). ``policy_delay`` updates the actor every that
     many critic updates (TD3: 2).
@@ -47,12 +49,13 @@ class HACLayer(nn.Module):
         reach: torch.Tensor | None = None,
         f_state_to_action=None,
         fourier_freqs: tuple[float, ...] = (),
+        relative: tuple | None = None,
     ):
         super().__init__()
         self.index, self.H, self.loss_cfg = index, H, loss
         self.goal_box, self.action_box = goal_box, action_box
-        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action, fourier_freqs)
-        self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth, fourier_freqs)
+        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action, fourier_freqs, relative)
+        self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth, fourier_freqs, relative)
         self.target_tau = target_tau
         if target_tau is not None:
             self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)

@@ -64,18 +64,37 @@ class EnsembleMLP(nn.Module):
         return h.reshape(self.n, *batch, h.shape[-1])
 
 
+def _inputs(m: nn.Module, s: torch.Tensor, g: torch.Tensor) -> list[torch.Tensor]:
+    """The normalised state and goal, plus (with ``m.rel_scale``) the goal's position relative to
+    the state's, in units of ``rel_scale`` (m): what a layer must cover, the same wherever it is."""
+    parts = [(s - m.s_c) / m.s_h, (g - m.g_c) / m.g_h]
+    if m.rel_scale is not None:
+        parts.append((m.f_goal_pos(g) - m.f_state_pos(s)) / m.rel_scale)
+    return parts
+
+
+def _register_relative(m: nn.Module, relative: tuple | None) -> int:
+    """``relative``: ``(f_state_pos, f_goal_pos, scale)`` or None; returns the extra input width."""
+    m.f_state_pos, m.f_goal_pos = (relative[0], relative[1]) if relative else (None, None)
+    m.register_buffer("rel_scale", None if relative is None else relative[2].clone().float())
+    return 0 if relative is None else int(relative[2].numel())
+
+
 class Actor(nn.Module):
     """``pi(s, g)``: tanh output scaled to the action box (primitive actions or subgoals).
 
     With ``reach`` (a subgoal layer), the subgoal is ``f_{S->V}(s) + reach * tanh(.)`` clipped to
-    the box: the layer only proposes subgoals the layer below can physically get to.
+    the box: the layer only proposes subgoals the layer below can physically get to. ``relative``
+    adds the goal's position relative to the state's to the inputs (see ``_inputs``).
     """
 
     def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3,
-                 reach: torch.Tensor | None = None, f_state_to_action=None, freqs: tuple[float, ...] = ()):
+                 reach: torch.Tensor | None = None, f_state_to_action=None, freqs: tuple[float, ...] = (),
+                 relative: tuple | None = None):
         super().__init__()
         self.state_box, self.goal_box, self.action_box = state, goal, action
-        self.features = Features(state.dim + goal.dim, freqs)
+        extra = _register_relative(self, relative)
+        self.features = Features(state.dim + goal.dim + extra, freqs)
         self.net = EnsembleMLP(1, self.features.out_dim, action.dim, hidden, depth)
         self.f_state_to_action = f_state_to_action
         self.register_buffer("reach", None if reach is None else reach.clone().float())
@@ -84,7 +103,7 @@ class Actor(nn.Module):
             self.register_buffer(name, t.clone().float())
 
     def pre_tanh(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h], -1)
+        x = torch.cat(_inputs(self, s, g), -1)
         return self.net(self.features(x))[0]
 
     def squash(self, s: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
@@ -106,11 +125,12 @@ class BoundedCritic(nn.Module):
     """
 
     def __init__(self, state: Box, goal: Box, action: Box, H: int, n: int = 1, hidden: int = 64, depth: int = 3,
-                 freqs: tuple[float, ...] = ()):
+                 freqs: tuple[float, ...] = (), relative: tuple | None = None):
         super().__init__()
         self.H = H
         self.q_offset = -math.log(H / 0.067 - 1.0)
-        self.features = Features(state.dim + goal.dim + action.dim, freqs)
+        extra = _register_relative(self, relative)
+        self.features = Features(state.dim + goal.dim + extra + action.dim, freqs)
         self.net = EnsembleMLP(n, self.features.out_dim, 1, hidden, depth)
         for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
@@ -119,7 +139,7 @@ class BoundedCritic(nn.Module):
     def logits(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
         """``z`` with ``Q = -H * sigmoid(z)``: Q falls as z rises, and z's gradient never vanishes.
         ``detach``: the critic's weights act as constants (for the actor's loss)."""
-        x = torch.cat([(s - self.s_c) / self.s_h, (g - self.g_c) / self.g_h, (a - self.a_c) / self.a_h], -1)
+        x = torch.cat([*_inputs(self, s, g), (a - self.a_c) / self.a_h], -1)
         return self.net(self.features(x), detach)[..., 0] + self.q_offset
 
     def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:

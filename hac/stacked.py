@@ -104,6 +104,7 @@ def can_stack(layers: list[HACLayer]) -> bool:
     a = layers[0]
     same = lambda f: all(f(la) == f(a) for la in layers)  # noqa: E731
     return (len(layers) > 1
+            and all(la.actor.rel_scale is None for la in layers)  # the stacked pass has no relative inputs
             and same(lambda la: [tuple(w.shape) for w in la.actor.net.weights])
             and same(lambda la: [tuple(w.shape) for w in la.critic.net.weights])
             and same(lambda la: (la.actor.features.freqs.numel(), la.critic.features.freqs.numel()))

@@ -55,6 +55,7 @@ def test_debug_config_shrinks_the_run(conf_dir):
     ("env=ant env.gear=0", "env.gear must be > 0"),
     ("env=ant env.fail_up=1.5", "env.fail_up must be in [-1, 1)"),
     ("env=ant env.fail_height=0.2", "env.fail_height must be null or above"),
+    ("agent.relative_inputs=3", "agent.relative_inputs must be true or false"),
     ("train.collector_workers=0", "train.collector_workers must be an integer >= 1, got 0"),
     ("train.collector=sync train.collector_workers=2", "needs train.collector=async"),
     ("train.num_envs=63 train.collector_workers=2", "must be a multiple of train.collector_workers (2)"),

@@ -1,5 +1,6 @@
 import math
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -62,3 +63,34 @@ def test_td3_uses_the_minimum_over_the_ensemble():
     _, q, y = critic_loss(layer.critic, layer.critic, layer.actor, batch, cfg, 5)
     q2 = layer.critic(s, s, layer.actor(s, s)).min(0).values
     assert torch.allclose(y, (-1 + 0.98 * q2).clamp(-5, 0), atol=1e-6)
+
+
+def test_relative_inputs_feed_the_goal_offset_per_layer_reach(conf_dir):
+    from hydra import compose, initialize_config_dir
+
+    from hac.factory import make_agent as agent_from_config
+    from hac.networks import _inputs
+    from hac.stacked import can_stack
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant_reacher", "layers=3", "agent.relative_inputs=true"])
+    from envs.ant_maze import AntMazeEnv
+
+    sp = AntMazeEnv("open", num_envs=1, max_steps=500, pairs="uniform", seed=0).spaces
+    agent = agent_from_config(cfg, sp, 0)
+    s = sp.f_goal_to_state(torch.tensor([[1.0, -2.0], [5.0, 5.0]]))
+    v = torch.tensor([[2.2, -2.0, 0.5, 0.0, 0.0], [5.0, 3.8, 0.5, 1.0, 0.0]])
+    l0, l1, top = agent.layers
+    assert l0.actor.rel_scale.tolist() == pytest.approx([8 * sp.step_reach] * 2)  # H = 8 primitive steps
+    assert l1.actor.rel_scale.tolist() == pytest.approx([min(64 * sp.step_reach, 8.0)] * 2)  # capped at the goal box
+    rel = _inputs(l0.critic, s, v)[-1]
+    torch.testing.assert_close(rel, torch.tensor([[1.2, 0.0], [0.0, -1.2]]) / (8 * sp.step_reach))
+    g = torch.tensor([[4.0, -2.0], [5.0, 5.0]])
+    torch.testing.assert_close(_inputs(top.actor, s, g)[-1], torch.tensor([[3.0 / 8.0, 0.0], [0.0, 0.0]]))
+    assert l0.actor(s, v).shape == (2, 8) and l0.critic(s, v, torch.zeros(2, 8)).shape == (1, 2)
+    # the same offset anywhere gives the same relative input
+    shifted = sp.f_goal_to_state(torch.tensor([[-3.0, 1.0], [0.0, 0.0]]))
+    v2 = v.clone()
+    v2[:, :2] += torch.tensor([[-4.0, 3.0], [-5.0, -5.0]])
+    torch.testing.assert_close(_inputs(l0.actor, shifted, v2)[-1], rel)
+    assert not can_stack(list(agent.layers))

@@ -14,6 +14,7 @@ policy_delay: 1
 batch_size: 64
 buffer_size: 1_000_000
 actor_reg: 0.05      # squared pre-tanh penalty on the actor (keeps it off tanh saturation)
+relative_inputs: false    # also feed each layer the goal's (x, y) relative to the state's (translation-invariant skills)
 relative_subgoals: true  # layer i proposes f_{S->V}(s) +- what H^i primitive steps can reach
 actor_objective: logit   # q: maximise Q (original); logit: minimise the critic's pre-sigmoid logit (no flat gradient at Q=-H)
 exploration:
