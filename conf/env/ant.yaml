@@ -31,6 +31,8 @@ env:
   subgoal_height: [0.0, 1.0]   # m, the subgoals' torso height range (HAC's)
   subgoal_speed: 3.0        # m/s, the subgoals' velocity bound (HAC's)
 agent:
+  relative_inputs: true     # every layer also sees the goal's (x, y) relative to the ant's: reacher at 92% by 520k
+                            # env steps (the best run without it: 78% at 624k)
   H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 700, 27, 9 for 1-3 layers
   lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
   lr_critic: 1.0e-3
@@ -38,7 +40,8 @@ agent:
 train:
   total_steps: 3_000_000
   num_envs: 16
-  collector: async          # MuJoCo stepping in a worker process while this one updates
+  collector: async          # MuJoCo stepping in worker processes while this one updates
+  collector_workers: 2      # two of them, 8 ants each: the physics is what one worker is short of
   evaluator: async          # 50 test episodes of 500 actions: in another process, off the trainer's path
   learning_starts: 8_000
   updates_per_batch: 600
