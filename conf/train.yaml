@@ -17,7 +17,7 @@ train:
   total_steps: 400_000       # env steps (64 envs reach 90% on FourRooms at 250k-300k, ~2-2.5 min)
   num_envs: 64               # parallel envs in the batched env (more envs: more upper-layer data per update)
   collector: async           # async: a worker process collects while this one updates (faster on 2+ cores); sync: in this process, bit-reproducible
-  collector_workers: 1       # async: worker processes, each with num_envs / N of the envs (the ant's physics wants 2 on 2 cores)
+  collector_workers: 1       # async: worker processes, each with num_envs / N of the envs (helps when the physics, not the updates, limits)
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)

@@ -86,8 +86,8 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
     while this process runs the updates, and receives the new weights through shared memory after
     each batch (``update_policy_weights_``). HAC is off-policy: the data is at most one batch stale.
     ``train.collector_workers`` = N > 1 splits the envs over N such workers (each yields its own
-    batches of ``num_envs / N`` envs, so a batch is ``frames_per_batch / N`` frames): on 2+ cores the
-    MuJoCo ant's physics, not the updates, is what one worker is short of.
+    batches of ``num_envs / N`` envs, so a batch is ``frames_per_batch / N`` frames), for when the
+    physics, not this process's updates, is what limits a run (on 2 cores the ant's updates are).
     The worker's env and exploration streams are seeded from ``seed`` and the start step (a resumed
     run draws new ones), so async runs depend on timing and are not bit-reproducible.
     """

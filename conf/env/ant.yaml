@@ -40,8 +40,8 @@ agent:
 train:
   total_steps: 3_000_000
   num_envs: 16
-  collector: async          # MuJoCo stepping in worker processes while this one updates
-  collector_workers: 2      # two of them, 8 ants each: the physics is what one worker is short of
+  collector: async          # MuJoCo stepping in a worker process while this one updates
+  collector_workers: 1      # 2 gave the same env steps/s here (457 vs 451): the updates are what limits it
   evaluator: async          # 50 test episodes of 500 actions: in another process, off the trainer's path
   learning_starts: 8_000
   updates_per_batch: 600
