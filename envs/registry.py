@@ -16,7 +16,7 @@ def make_point_maze(e, num_envs, max_steps, seed, device):
 
 
 def make_ant_maze(e, num_envs, max_steps, seed, device):
-    from envs.ant_maze import AntMazeEnv
+    from envs.ant_maze import CELL, AntMazeEnv
 
     return AntMazeEnv(maze=list(e["map"]), num_envs=num_envs, max_steps=max_steps, goal_threshold=e["goal_threshold"],
                       subgoal_threshold=tuple(e["subgoal_threshold"]), frame_skip=e["frame_skip"],
@@ -24,7 +24,7 @@ def make_ant_maze(e, num_envs, max_steps, seed, device):
                       start_margin=e["start_margin"], goal_margin=e["goal_margin"], max_speed=e["max_speed"],
                       subgoal_height=tuple(e.get("subgoal_height", (0.0, 1.0))), subgoal_speed=e.get("subgoal_speed", 3.0),
                       gear=e["gear"], fail_up=e.get("fail_up", 0.0), fail_height=e.get("fail_height"),
-                      cell=e.get("cell", 4.0),
+                      cell=e.get("cell", CELL),
                       seed=seed, device=device)
 
 
