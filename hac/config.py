@@ -50,6 +50,8 @@ def validate(cfg: DictConfig) -> None:
         _require(len(thr) == 5 and all(x > 0 for x in thr),
                  f"env.subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {thr!r}")
         _require(e.pairs in PAIRS, f"env.pairs must be one of {PAIRS}, got {e.pairs!r}")
+        tp = e.get("test_pairs")
+        _require(tp is None or tp in PAIRS, f"env.test_pairs must be null (as env.pairs) or one of {PAIRS}, got {tp!r}")
         _require(e.max_speed > 0, f"env.max_speed must be > 0 (m/s), got {e.max_speed!r}")
         _require(e.gear > 0, f"env.gear must be > 0 (the motors' torque per unit of control), got {e.gear!r}")
         _require(e.get("cell", 4.0) > 0, f"env.cell must be > 0 m, got {e.get('cell')!r}")

@@ -36,7 +36,7 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
     limit = episode_limit(cfg)
     t = cfg.train
     env = make_env(cfg, t.num_envs, cfg.seed)
-    eval_env_base = make_env(cfg, t.eval_episodes, cfg.seed + 7)
+    eval_env_base = make_env(cfg, t.eval_episodes, cfg.seed + 7, test=True)
     agent = make_agent(cfg, env.spaces, cfg.seed)
     policy = make_policy(cfg, agent, cfg.seed)
     starts, goals = make_test_pairs(eval_env_base.sample_pairs, t.eval_episodes, t.eval_seed)

@@ -31,8 +31,12 @@ def updates_per_layer(cfg: DictConfig) -> list[int]:
     return [-(-x // workers) for x in per_layer]
 
 
-def make_env(cfg: DictConfig, num_envs: int, seed: int):
-    return ENVS[cfg.env.name](cfg.env, num_envs=num_envs, max_steps=episode_limit(cfg), seed=seed, device=cfg.device)
+def make_env(cfg: DictConfig, num_envs: int, seed: int, test: bool = False):
+    """The batched env; ``test``: the one test pairs are drawn from, with ``env.test_pairs`` when set."""
+    e = cfg.env
+    if test and e.get("test_pairs") is not None:
+        e = OmegaConf.merge(e, {"pairs": e.test_pairs})
+    return ENVS[cfg.env.name](e, num_envs=num_envs, max_steps=episode_limit(cfg), seed=seed, device=cfg.device)
 
 
 def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
@@ -159,7 +163,7 @@ def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, r
 def _evaluator_setup(plain: dict, num_envs: int, seed: int):
     """The evaluator process's test policy and env (one env per test pair)."""
     cfg = OmegaConf.create(plain)
-    env = make_env(cfg, num_envs, seed)
+    env = make_env(cfg, num_envs, seed, test=True)
     policy = make_policy(cfg, make_agent(cfg, env.spaces, seed), seed)
     return policy, with_policy_state(env, policy)
 

@@ -196,6 +196,21 @@ def test_ant_configs_give_h_per_layers(conf_dir, name, horizons):
     assert env.model.opt.timestep == cfg.env.timestep and env.mujoco_steps * cfg.env.timestep == pytest.approx(0.3)
 
 
+def test_test_pairs_draw_the_test_envs_pairs_apart_from_training(conf_dir):
+    from hac.factory import make_env
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant", "env.pairs=uniform", "env.test_pairs=rooms"])
+    train_env, test_env = make_env(cfg, 1, 0), make_env(cfg, 1, 0, test=True)
+    assert (train_env.pairs, test_env.pairs) == ("uniform", "rooms")
+    starts, goals = test_env.sample_pairs(200, torch.Generator().manual_seed(0))
+    room = lambda xy: test_env.rooms[tuple(test_env.xy_to_cell(xy).floor().long().T)]  # noqa: E731
+    assert bool((room(starts) != room(goals)).all())
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant"])  # null: the test env draws as env.pairs
+    assert make_env(cfg, 1, 0, test=True).pairs == "rooms"
+
+
 def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
     tiny = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50", "train.steps_per_batch=50",
             "train.total_steps=400", "train.learning_starts=100", "train.eval_every=400", "train.eval_episodes=2",
