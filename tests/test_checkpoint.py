@@ -28,6 +28,32 @@ def test_save_is_atomic(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["ck.pt"]  # no temporary left behind
 
 
+def test_a_stop_during_a_write_waits_for_the_complete_file(tmp_path, monkeypatch):
+    """SIGTERM mid-write (a scheduler's stop while best.pt is written) used to abort the write."""
+    import os
+    import signal
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    real_save = torch.save
+
+    def save_with_a_stop(obj, f):
+        os.kill(os.getpid(), signal.SIGTERM)  # arrives while the file is being written
+        real_save(obj, f)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        monkeypatch.setattr(torch, "save", save_with_a_stop)
+        with pytest.raises(KeyboardInterrupt, match="signal 15"):  # the stop still takes effect, after
+            save_checkpoint({"a": torch.arange(1000)}, tmp_path / "ck.pt")
+        assert signal.getsignal(signal.SIGTERM) is stop
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert torch.equal(load_checkpoint(tmp_path / "ck.pt")["a"], torch.arange(1000))
+    assert [p.name for p in tmp_path.iterdir()] == ["ck.pt"]
+
+
 def test_missing_checkpoint_says_what_to_give(tmp_path):
     with pytest.raises(FileNotFoundError, match="train.resume"):
         load_checkpoint(tmp_path / "nope.pt")
