@@ -39,7 +39,7 @@ agent:
   lr_critic: 1.0e-3
   batch_size: 256
 train:
-  total_steps: 3_000_000
+  total_steps: 4_000_000    # four rooms first reached 80% test success at ~3.0M env steps (63 min on 2 cores)
   num_envs: 16
   collector: async          # MuJoCo stepping in a worker process while this one updates
   collector_workers: 1      # 2 gave the same env steps/s here (457 vs 451): the updates are what limits it
