@@ -2,6 +2,7 @@
 
     python bench/train_ant.py [--out-dir outputs/ant_four_rooms] [--json bench/results/train_ant.json] [hydra overrides ...]
     python bench/train_ant.py --report-only [--out-dir ...]     # JSON from the run's last checkpoint
+    python bench/train_ant.py --report-only --fresh-pairs 100   # + best.pt on 100 pairs it never saw
 
 Defaults to ``env=ant layers=3`` (give ``env=ant_reacher`` etc. as overrides). The run lives in
 ``--out-dir`` and is tracked in MLflow like any ``train.py`` run; if the folder already holds
@@ -9,7 +10,9 @@ Defaults to ``env=ant layers=3`` (give ``env=ant_reacher`` etc. as overrides). T
 continued by running the same command again. Writes JSON: env steps, wall time, env steps/s (with updates), the
 test-success curve, and the wall time / env steps at which test success first reached 50%, 80%
 and 90%. The JSON is also written from the checkpoint with ``--report-only`` (e.g. while the run
-is still going, from its last checkpoint).
+is still going, from its last checkpoint). ``--fresh-pairs N`` also tests ``best.pt`` on N new
+pairs drawn like the test pairs (another seed): the best of many test runs on the same 50 pairs
+overstates what the agent does, and this figure does not.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 from hac.checkpoint import load_checkpoint  # noqa: E402
+from hac.evaluation import make_test_pairs, run_test_episodes  # noqa: E402
 from hac.experiment import train_from_config  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
@@ -50,11 +54,34 @@ def report(state: dict, overrides: list[str]) -> dict:
     }
 
 
+def fresh_test(path: Path, n: int, seed: int) -> dict:
+    """Test success of the checkpoint at ``path`` on ``n`` pairs drawn with ``seed`` by the run's test env."""
+    import torch
+    from omegaconf import OmegaConf
+
+    from hac.factory import episode_limit, make_agent, make_env, make_policy, with_policy_state
+
+    state = load_checkpoint(path)
+    cfg = OmegaConf.create(state["config"])
+    torch.set_num_threads(int(cfg.num_threads))
+    env = make_env(cfg, n, int(cfg.seed) + 7, test=True)
+    agent = make_agent(cfg, env.spaces, int(cfg.seed))
+    agent.load_state_dict(state["agent"])
+    agent.eval()
+    policy = make_policy(cfg, agent, int(cfg.seed))
+    starts, goals = make_test_pairs(env.sample_pairs, n, seed)
+    res = run_test_episodes(policy, with_policy_state(env, policy), starts, goals, episode_limit(cfg))
+    return {"checkpoint": str(path), "env_steps": state["counters"]["env_steps"], "pairs": n, "pair_seed": seed,
+            "success": res.success_rate, "steps_mean": float(res.steps.float().mean())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out-dir", default=str(ROOT / "outputs" / "ant_four_rooms"))
     ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "train_ant.json"))
     ap.add_argument("--report-only", action="store_true", help="write the JSON from the run's last checkpoint")
+    ap.add_argument("--fresh-pairs", type=int, default=0, help="also test best.pt on this many new pairs")
+    ap.add_argument("--pair-seed", type=int, default=777, help="seed of the --fresh-pairs draw (the runs' own: 12345)")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. env=ant_reacher train.total_steps=1000000")
     args = ap.parse_args()
     out = Path(args.out_dir)
@@ -71,6 +98,9 @@ def main() -> None:
     if not last.exists():
         raise SystemExit(f"no checkpoint at {last}: train first (run without --report-only)")
     rep = report(load_checkpoint(last), overrides)
+    if args.fresh_pairs > 0:
+        best = last.parent / "best.pt"
+        rep["fresh_test"] = fresh_test(best if best.exists() else last, args.fresh_pairs, args.pair_seed)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(args.json).with_suffix(".tmp")
     tmp.write_text(json.dumps(rep, indent=1))
