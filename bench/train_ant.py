@@ -97,6 +97,9 @@ def main() -> None:
         last = res.last_checkpoint
     if not last.exists():
         raise SystemExit(f"no checkpoint at {last}: train first (run without --report-only)")
+    prev = Path(args.json)
+    if args.report_only and not args.overrides and prev.exists():  # the run's own overrides, not this command's
+        overrides = json.loads(prev.read_text()).get("overrides", overrides)
     rep = report(load_checkpoint(last), overrides)
     if args.fresh_pairs > 0:
         best = last.parent / "best.pt"
