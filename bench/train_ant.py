@@ -55,22 +55,20 @@ def report(state: dict, overrides: list[str]) -> dict:
 
 
 def fresh_test(path: Path, n: int, seed: int) -> dict:
-    """Test success of the checkpoint at ``path`` on ``n`` pairs drawn with ``seed`` by the run's test env."""
+    """Test success of the checkpoint at ``path`` on ``n`` pairs drawn with ``seed`` by the run's test env
+    (built as the run's own test process builds it)."""
     import torch
     from omegaconf import OmegaConf
 
-    from hac.factory import episode_limit, make_agent, make_env, make_policy, with_policy_state
+    from hac.factory import _evaluator_setup, episode_limit
 
     state = load_checkpoint(path)
-    cfg = OmegaConf.create(state["config"])
-    torch.set_num_threads(int(cfg.num_threads))
-    env = make_env(cfg, n, int(cfg.seed) + 7, test=True)
-    agent = make_agent(cfg, env.spaces, int(cfg.seed))
-    agent.load_state_dict(state["agent"])
-    agent.eval()
-    policy = make_policy(cfg, agent, int(cfg.seed))
-    starts, goals = make_test_pairs(env.sample_pairs, n, seed)
-    res = run_test_episodes(policy, with_policy_state(env, policy), starts, goals, episode_limit(cfg))
+    cfg = state["config"]
+    torch.set_num_threads(int(cfg["num_threads"]))
+    policy, env = _evaluator_setup(cfg, n, int(cfg["seed"]) + 7)
+    policy.agent.load_state_dict(state["agent"])
+    starts, goals = make_test_pairs(env.base_env.sample_pairs, n, seed)
+    res = run_test_episodes(policy, env, starts, goals, episode_limit(OmegaConf.create(cfg)))
     return {"checkpoint": str(path), "env_steps": state["counters"]["env_steps"], "pairs": n, "pair_seed": seed,
             "success": res.success_rate, "steps_mean": float(res.steps.float().mean())}
 
