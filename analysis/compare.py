@@ -32,17 +32,20 @@ def _f(x, scale=1.0, digits=2) -> str:
 
 
 def table(reports: list[dict]) -> str:
-    head = ("| planner | agent | episodes | success [95% CI] | plan time median / p90 (ms) | Q evals / plan "
-            "| waypoints | plan / geodesic | path / geodesic | steps |")
+    head = ("| planner | agent | episodes | success [95% CI] | plan time per episode median / p90 (ms) | per solve (ms) "
+            "| replans | Q evals / plan "
+            "| waypoints | plan / geodesic | path / geodesic | steps | flipped | stuck | timed out |")
     rows = [head, "|---" * (head.count("|") - 1) + "|"]
     for r in reports:
         s = r["summary"]
         rows.append(
-            f"| {r['planner']} | {r['agent']} | {s['episodes']} | {s['success_rate']:.2f} "
+            f"| {r.get('label', r['planner'])} | {r['agent']} | {s['episodes']} | {s['success_rate']:.2f} "
             f"[{s['success_ci95_low']:.2f}, {s['success_ci95_high']:.2f}] "
-            f"| {_f(s['plan_time_median_s'], 1e3, 1)} / {_f(s['plan_time_p90_s'], 1e3, 1)} | {s['q_evals_per_plan']:.0f} "
+            f"| {_f(s['plan_time_median_s'], 1e3, 1)} / {_f(s['plan_time_p90_s'], 1e3, 1)} "
+            f"| {_f(s.get('solve_time_median_s'), 1e3, 1)} / {_f(s.get('solve_time_p90_s'), 1e3, 1)} | {_f(s.get('replans_mean'))} "
+            f"| {s['q_evals_per_plan']:.0f} "
             f"| {s['waypoints_mean']:.1f} | {_f(s['plan_length_ratio_median'])} | {_f(s['path_length_ratio_median'])} "
-            f"| {s['steps_mean']:.0f} |")
+            f"| {s['steps_mean']:.0f} | {_f(s.get('flip_rate'))} | {_f(s.get('stuck_rate'))} | {_f(s.get('timed_out_rate'))} |")
     return "\n".join(rows) + "\n"
 
 
@@ -56,7 +59,7 @@ def plot_success_by_distance(reports: list[dict], path: str | Path) -> Path:
     for r in reports:
         pts = [((b["from"] + b["to"]) / 2, b["success_rate"]) for b in r["summary"]["success_by_distance"] if b["success_rate"] is not None]
         if pts:
-            ax.plot(*zip(*pts), marker="o", label=f"{r['planner']} ({r['summary']['success_rate']:.2f})")
+            ax.plot(*zip(*pts), marker="o", label=f"{r.get('label', r['planner'])} ({r['summary']['success_rate']:.2f})")
     ax.set_xlabel("geodesic start-goal distance (bucket centre)")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.05, 1.05)

@@ -10,7 +10,7 @@ its top-down view).
 Entity paths: ``maze/walls`` (static), ``maze/geodesic`` (static), ``maze/qmap/layer_{i}``,
 ``maze/goal``, ``metrics/<name>``, and per evaluated episode ``episodes/{e}/tree/edges``,
 ``.../tree/nodes``, ``.../rejected``, ``.../roadmap/edges``, ``.../plan``, ``.../path``,
-``.../start``, ``.../goal``; per recorded test episode of a training ``tests/{e}/path``, ``.../goal``
+``.../start``, ``.../goal`` (and ``.../torso3d`` with 3D walls); per recorded test episode of a training ``tests/{e}/path``, ``.../goal``
 and, where the env has 3D walls (the ant), ``world/walls`` (static) and ``tests/{e}/torso3d``.
 Timelines: ``env_steps`` (training), ``plan_step`` (one tick per new
 tree edge or episode event, across an evaluation).
@@ -39,7 +39,8 @@ def make_blueprint(k: int, three_d: bool = False, curves: bool = True) -> rrb.Bl
     layers = [rrb.Spatial2DView(name=f"Q layer {i}", origin="/", contents=[f"maze/qmap/layer_{i}", "maze/walls", "maze/goal"])
               for i in range(k)]
     geo = rrb.Spatial2DView(name="geodesic (oracle)", origin="/", contents=["maze/geodesic", "maze/walls", "maze/goal"])
-    extra = [rrb.Spatial3DView(name="torso 3D", origin="/", contents=["world/**", "tests/*/torso3d"])] if three_d else []
+    torso = ["world/**", "tests/*/torso3d", "episodes/*/torso3d"]
+    extra = [rrb.Spatial3DView(name="torso 3D", origin="/", contents=torso)] if three_d else []
     tabs = rrb.Tabs(maze, *layers, geo, *extra)
     if not curves:  # an evaluation: no training curves to show
         return rrb.Blueprint(tabs, collapse_panels=False)
@@ -140,11 +141,16 @@ class RerunRecorder:
         line = torch.cat([start[None, :2].cpu(), waypoints[:, :2].cpu()])
         self.rec.log(f"{e}/plan", rr.LineStrips2D([self.xy(line)], colors=PLAN, radii=0.1 * self.pc, draw_order=35.0))
 
-    def log_path(self, episode: int, trajectory: torch.Tensor, success: bool) -> None:
-        """The path the agent walked ``(T, 2)``, green on success, red on failure."""
+    def log_path(self, episode: int, trajectory: torch.Tensor, success: bool, states: torch.Tensor | None = None) -> None:
+        """The path the agent walked ``(T, 2)``, green on success, red on failure; with 3D walls
+        (the ant) and its ``states (T, dim S)``, also the torso's path ``states[:, :3]`` in 3D."""
         self._tick()
-        self.rec.log(f"episodes/{episode}/path", rr.LineStrips2D([self.xy(trajectory[:, :2])], colors=OK if success else FAIL,
+        color = OK if success else FAIL
+        self.rec.log(f"episodes/{episode}/path", rr.LineStrips2D([self.xy(trajectory[:, :2])], colors=color,
                                                                  radii=0.08 * self.pc, draw_order=36.0))
+        if "torso3d" in self._views and states is not None:
+            self.rec.log(f"episodes/{episode}/torso3d", rr.LineStrips3D([states[:, :3].cpu().numpy().astype(np.float32)],
+                                                                       colors=color, radii=0.05))
 
     def close(self) -> Path:
         self.rec.flush()

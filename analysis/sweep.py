@@ -18,7 +18,8 @@ from analysis.sweep_tracking import PARENT_FILE
 
 EVAL_COLUMNS = (("success_rate", "success"), ("success_ci95_low", "ci low"), ("success_ci95_high", "ci high"),
                 ("plan_time_median_s", "plan time median (s)"), ("plan_time_p90_s", "plan time p90 (s)"),
-                ("path_length_ratio_median", "path / geodesic"))
+                ("path_length_ratio_median", "path / geodesic"), ("flip_rate", "flipped"), ("stuck_rate", "stuck"),
+                ("timed_out_rate", "timed out"))
 
 
 def _num(v: str):

@@ -24,7 +24,6 @@ import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from envs.four_rooms import PointMazeEnv  # noqa: E402
-from envs.grid_maze import FOUR_ROOMS, is_free, room_labels  # noqa: E402
 from envs.oracle import OracleAgent  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.factory import make_agent, make_env  # noqa: E402
@@ -38,7 +37,7 @@ DEFAULTS = {"vanilla": {}, "rrt": {}, "rrt_smooth": {"smooth": True}, "rrt_tie0.
 
 def time_planners(agent, env, starts, goals, budget, prm_nodes):
     out = {}
-    ctx = PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g))
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
     for label, kw in DEFAULTS.items():
         name = label.split("_")[0]
         if name == "prm":
@@ -95,7 +94,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     env = PointMazeEnv(num_envs=1, seed=0)
-    starts, goals = cross_room_pairs(env.sample_free, room_labels(FOUR_ROOMS), args.pairs, 2024)
+    starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, args.pairs, 2024)
     budget = Budget(max_time=args.max_time)
     oracle = time_planners(OracleAgent(env, 3, 5), env, starts, goals, budget, 300)
     report = {"pairs": args.pairs, "budget_s": args.max_time, "oracle": oracle}

@@ -27,7 +27,7 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.geodesic import GeodesicDistance
-from envs.grid_maze import is_free, parse_maze, room_labels
+from envs.grid_maze import is_free, parse_maze, room_labels, room_of
 from envs.spaces import AntSpaces, Box, reached
 from hac import keys
 
@@ -216,6 +216,14 @@ class AntMazeEnv(EnvBase):
     def is_free(self, xy: torch.Tensor) -> torch.Tensor:
         """``(..., 2) -> (...)``: the position lies in a free cell."""
         return is_free(self.walls, self.xy_to_cell(xy.cpu().float()))
+
+    def room_of(self, xy: torch.Tensor) -> torch.Tensor:
+        """``(..., 2) -> (...)``: the room of each position (x, y) (-1 in walls and doors)."""
+        return room_of(self.rooms, self.xy_to_cell(xy.cpu().float()))
+
+    def sample_start(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``(n, 2)`` starts uniform over the free cells, ``start_margin`` from a cell edge (room for the legs)."""
+        return self.sample_free(n, generator, self.start_margin)
 
     def _sample_in_cells(self, cells: torch.Tensor, margin: float, generator: torch.Generator) -> torch.Tensor:
         u = torch.rand(cells.shape[0], 2, generator=generator)

@@ -16,7 +16,7 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.geodesic import GeodesicDistance
-from envs.grid_maze import MAZES, is_free, move, padded_walls, parse_maze, sample_free
+from envs.grid_maze import MAZES, is_free, move, padded_walls, parse_maze, room_labels, room_of, sample_free
 from envs.spaces import Box, PointMazeSpaces, reached
 from hac import keys
 
@@ -52,6 +52,7 @@ class PointMazeEnv(EnvBase):
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.walls = parse_maze(list(maze), resize_factor).to(self.device)
+        self.rooms = room_labels(list(maze), resize_factor)  # (n_rows, n_cols) room index of every cell, -1: wall or door
         self._blocked = padded_walls(self.walls)
         self.max_steps = max_steps
         self.n_substeps = n_substeps
@@ -102,8 +103,19 @@ class PointMazeEnv(EnvBase):
         """(row, col) cell coordinates -> positions in G: the same here."""
         return c
 
+    def is_free(self, g: torch.Tensor) -> torch.Tensor:
+        """``(..., 2) -> (...)``: the position lies in a free cell (the planners' query check)."""
+        return is_free(self.walls, g.to(self.walls.device))
+
+    def room_of(self, g: torch.Tensor) -> torch.Tensor:
+        """``(..., 2) -> (...)``: the room of each position (-1 in walls and doors)."""
+        return room_of(self.rooms, g.cpu())
+
     def sample_free(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``(n, 2)`` goals uniform over free space."""
         return sample_free(self.walls, n, generator or self.rng).to(self.device)
+
+    sample_start = sample_free  # starts are drawn as goals (a point needs no room to stand)
 
     def sample_pairs(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``n`` (start, goal) pairs, both uniform over free space: ``(n, 2), (n, 2)``."""

@@ -1,22 +1,31 @@
-"""An exact oracle HAC agent for the point maze: Q and policies from the geodesic distance.
+"""An exact oracle HAC agent for a grid maze: Q and policies from the geodesic distance.
 
 Every planner can be tested with it and no training at all, so a planner bug never hides behind a
 training problem. It has the trained agent's interface (``HACAgent``: ``pi(i, s, g)``,
 ``Q(i, s, g, a)``, the space mappings, per-layer replay buffers) and the values a perfectly
 trained layer would have:
 
-- layer i's action moves the point along the shortest path: layer 0 by one step of length
-  ``step`` (the env's action bound); a subgoal of layer i > 0 lies ``reach_fraction * H^i`` steps
-  along the path (what layer i-1 reaches in its window of H^i primitive steps);
+- layer i's action moves the agent along the shortest path: layer 0 by one step of length
+  ``step``; a subgoal of layer i > 0 lies ``reach_fraction * H^i`` steps along the path (what
+  layer i-1 reaches in its window of H^i primitive steps);
 - ``Q_i(s, g, a)`` is minus the number of layer-i actions to the goal after ``a`` (0 when ``a``
   reaches the goal, capped at H): ``-min(H, 1 + d(s', g) / (step * H^i))`` with ``s'`` where ``a``
-  leads (layer 0: the env's own collision-free motion; layer i > 0: the subgoal, or ``-H`` when
-  it is beyond what layer i-1 reaches, as a subgoal-testing penalty teaches a trained layer).
+  leads (layer 0: the env's own motion; layer i > 0: the subgoal, or ``-H`` when it is beyond what
+  layer i-1 reaches, as a subgoal-testing penalty teaches a trained layer).
 
-Paths keep ``corner_margin`` away from wall corners so that following them never grazes a wall.
+Any env with a wall grid, the cell maps ``to_cells`` / ``from_cells`` (G <-> cells) and space
+mappings whose first two coordinates of S, G and V are the position works, in G's units (cells for
+the point maze, metres for the ant). Layer 0's motion is the point maze's own (``move``, so the
+executor really reaches the goals); on an env whose motion it cannot script (the ant's joints) layer
+0 is ideal: ``pi_0`` returns zero controls and ``Q_0`` scores the best step along the path, a scripted
+critic for planning tests, not an agent to execute.
+
+Paths keep ``corner_margin`` (in cells) away from wall corners so that following them never grazes a wall.
 """
 
 from __future__ import annotations
+
+import functools
 
 import torch
 from tensordict import TensorDict
@@ -24,31 +33,26 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs.geodesic import GeodesicDistance
-from envs.grid_maze import move, sample_free
+from envs.grid_maze import move
 from envs.spaces import reached
 from hac import keys
 from hac.agent import HACAgent
 
 
 class OracleLayer(nn.Module):
-    """Layer ``i`` of the oracle (see the module docstring)."""
+    """Layer ``i`` of the oracle (see the module docstring). ``motion(positions, actions)``: the
+    env's layer-0 motion in G (None: ideal steps along the path); ``geo``: a ``_GeoInG``."""
 
-    def __init__(self, index: int, k: int, H: int, spaces, walls: torch.Tensor, paths: GeodesicDistance,
-                 step: float, reach_fraction: float, n_substeps: int):
+    def __init__(self, index: int, k: int, H: int, spaces, geo: _GeoInG, step: float, reach_fraction: float, motion=None):
         super().__init__()
-        self.index, self.H = index, H
+        self.index, self.H, self.spaces = index, H, spaces
         self.goal_box = spaces.goal if index == k - 1 else spaces.subgoal
         self.action_box = spaces.action if index == 0 else spaces.subgoal
-        self.threshold = spaces.goal_threshold if index == k - 1 else spaces.subgoal_threshold
-        self.walls, self.paths, self.step, self.n_substeps = walls, paths, step, n_substeps
+        self.threshold = (spaces.goal_threshold if index == k - 1 else spaces.subgoal_threshold)[:2]
+        self.geo, self.step, self.motion = geo, step, motion
         self.span = step * H**index  # path length one action of this layer covers
         self.reach = reach_fraction * self.span
         self.buffer: TensorDictReplayBuffer | None = None
-
-    def _dist(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        shape = p.shape[:-1]
-        d = self.paths(p.reshape(-1, 2).cpu(), q.reshape(-1, 2).cpu())
-        return d.to(p.device).reshape(shape)
 
     def _flat(self, *xs: torch.Tensor):
         shape = torch.broadcast_shapes(*(x.shape[:-1] for x in xs))
@@ -58,24 +62,29 @@ class OracleLayer(nn.Module):
         shape, (s2, g2) = self._flat(s[..., :2], g[..., :2])
         sc, gc = s2.cpu(), g2.cpu()
         if self.index == 0:
-            w = self.paths.next_waypoint(sc, gc)
+            if self.motion is None:  # no gait to script: zero controls (Q_0 scores the ideal step)
+                return torch.zeros(*shape, self.action_box.dim, device=s.device)
+            w = self.geo.next_waypoint(sc, gc)
             d = w - sc
             n = d.norm(dim=-1, keepdim=True)
-            a = d * torch.clamp(self.step / n.clamp(min=1e-12), max=1.0)
-            a = a.clamp(-1.0, 1.0)
+            a = (d * torch.clamp(self.step / n.clamp(min=1e-12), max=1.0)).clamp(-1.0, 1.0)
         else:
-            a = self.paths.walk(sc, gc, self.reach)
-        return a.to(s.device).reshape(*shape, 2)
+            a = self.geo.walk(sc, gc, self.reach)
+            a = self.spaces.f_goal_to_subgoal(a)  # a subgoal in V (the identity on the point maze)
+        return a.to(s.device).reshape(*shape, a.shape[-1])
 
     def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
         shape, (s2, g2, a2) = self._flat(s[..., :2], g[..., :2], a)
         if self.index == 0:
-            landing = move(self.walls, s2.cpu(), a2.cpu().clamp(-1.0, 1.0), self.n_substeps).to(s.device)
-            d = self._dist(landing, g2)
+            if self.motion is None:
+                landing = self.geo.walk(s2.cpu(), g2.cpu(), self.step).to(s.device)
+            else:
+                landing = self.motion(s2.cpu(), a2.cpu()).to(s.device)
+            d = self.geo(landing, g2)
             feasible = torch.ones(len(s2), dtype=torch.bool, device=s.device)
         else:
-            landing = a2
-            to_v, d = self._dist(torch.cat([s2, a2]), torch.cat([a2, g2])).split(len(s2))
+            landing = a2[:, :2]
+            to_v, d = self.geo(torch.cat([s2, landing]), torch.cat([landing, g2])).split(len(s2))
             feasible = to_v <= self.reach * (1 + 1e-3) + 1e-3
         q = -torch.clamp(1.0 + d / self.span, max=float(self.H))
         q = torch.where(reached(landing, g2, self.threshold), torch.zeros_like(q), q)
@@ -84,11 +93,33 @@ class OracleLayer(nn.Module):
         return q.unsqueeze(0) if reduce is None else q
 
 
-class OracleAgent(HACAgent):
-    """``k`` oracle layers over a point maze env (a ``PointMazeEnv``: its walls, spaces and motion).
+class _GeoInG:
+    """The maze's geodesic paths (``GeodesicDistance`` on cells) read in G's units: distances,
+    next waypoints and walks of ``(N, 2)`` positions in G."""
 
-    ``buffer_states`` fills each layer's replay buffer with that many states drawn uniformly over
-    free space (what a well-explored buffer holds), for planners that build on the buffer.
+    def __init__(self, paths: GeodesicDistance, to_cells, from_cells):
+        self.paths, self.to_cells, self.from_cells = paths, to_cells, from_cells
+        o = torch.zeros(2)
+        self.scale = float((from_cells(o + torch.tensor([0.0, 1.0])) - from_cells(o)).norm())  # G units per cell
+
+    def __call__(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        d = self.paths(self.to_cells(p.cpu().float()), self.to_cells(q.cpu().float())) * self.scale
+        return d.to(p.device)
+
+    def next_waypoint(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return self.from_cells(self.paths.next_waypoint(self.to_cells(p), self.to_cells(q)))
+
+    def walk(self, p: torch.Tensor, q: torch.Tensor, length: float) -> torch.Tensor:
+        return self.from_cells(self.paths.walk(self.to_cells(p), self.to_cells(q), length / self.scale))
+
+
+class OracleAgent(HACAgent):
+    """``k`` oracle layers over a grid-maze env (its walls, cell maps, spaces and, for the point
+    maze, motion; see the module docstring).
+
+    ``buffer_states`` fills each layer's replay buffer with that many states (``f_{G->S}`` of
+    positions drawn uniformly over free space: what a well-explored buffer holds), for planners
+    that build on the buffer.
     """
 
     def __init__(self, env, k: int, H: int, corner_margin: float = 0.15, reach_fraction: float = 0.8,
@@ -99,13 +130,24 @@ class OracleAgent(HACAgent):
             raise ValueError(f"H must be >= 1, got {H}")
         walls = env.walls.cpu()
         paths = GeodesicDistance(walls, corner_margin=corner_margin)
-        step = float(env.spaces.action.high.min())
-        layers = [OracleLayer(i, k, H, env.spaces, walls, paths, step, reach_fraction, env.n_substeps) for i in range(k)]
+        geo = _GeoInG(paths, env.to_cells, env.from_cells)
+        if hasattr(env, "n_substeps"):  # the point maze: layer 0 moves as the env does
+            step = float(env.spaces.action.high.min())
+            motion = functools.partial(_point_motion, walls, env.n_substeps)
+        else:  # e.g. the ant: an ideal layer 0 that covers the env's top speed per action
+            step, motion = float(env.spaces.step_reach), None
+        layers = [OracleLayer(i, k, H, env.spaces, geo, step, reach_fraction, motion) for i in range(k)]
         super().__init__(layers, env.spaces, H)
         self.paths = paths
+        self.executable = motion is not None  # its actions move the env (False: a scripted critic for planning only)
         if buffer_states > 0:
-            states = sample_free(walls, buffer_states, torch.Generator().manual_seed(seed)).to(env.device)
+            pos = env.sample_free(buffer_states, torch.Generator().manual_seed(seed)).cpu()
+            states = env.spaces.f_goal_to_state(pos.to(env.spaces.goal.low.device))
             for layer in layers:
-                layer.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer_states, device=env.device),
+                layer.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer_states, device=states.device),
                                                       batch_size=min(256, buffer_states))
                 layer.buffer.extend(TensorDict({keys.T_STATE: states}, batch_size=[buffer_states]))
+
+
+def _point_motion(walls: torch.Tensor, n_substeps: int, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    return move(walls, p, a.clamp(-1.0, 1.0), n_substeps)

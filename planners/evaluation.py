@@ -6,17 +6,22 @@ import math
 
 import torch
 
-from envs.grid_maze import room_of
 from planners.executor import Execution
+from planners.outcomes import OUTCOMES
 
 
-def cross_room_pairs(sample_free, labels: torch.Tensor, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``n`` seeded (start, goal) pairs in different rooms (neither in a door): ``(n, 2), (n, 2)``."""
+def cross_room_pairs(sample_start, sample_goal, room_of, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` seeded (start, goal) pairs in different rooms (neither in a door): ``(n, dim G), (n, dim G)``.
+
+    ``sample_start`` / ``sample_goal``: ``(m, generator) -> (m, dim G)`` draws over free space (the
+    env's ``sample_start`` / ``sample_free``); ``room_of``: ``(m, dim G) -> (m,)`` room index, -1 in
+    doors and walls (the env's ``room_of``). Everything in G's units: cells or metres.
+    """
     g = torch.Generator().manual_seed(seed)
     starts, goals = [], []
     for _ in range(1000):
-        s, q = sample_free(4 * n, g).cpu(), sample_free(4 * n, g).cpu()
-        rs, rq = room_of(labels, s), room_of(labels, q)
+        s, q = sample_start(4 * n, g).cpu(), sample_goal(4 * n, g).cpu()
+        rs, rq = room_of(s), room_of(q)
         ok = (rs >= 0) & (rq >= 0) & (rs != rq)
         starts.append(s[ok])
         goals.append(q[ok])
@@ -57,6 +62,9 @@ def summarize(ex: Execution, geodesic: torch.Tensor, buckets: list[float]) -> di
         "success_ci95_high": hi,
         "plan_time_median_s": _q(ex.plan_time, 0.5),
         "plan_time_p90_s": _q(ex.plan_time, 0.9),
+        "solve_time_median_s": _q(ex.solve_time, 0.5) if ex.solve_time is not None else float("nan"),  # per solve
+        "solve_time_p90_s": _q(ex.solve_time, 0.9) if ex.solve_time is not None else float("nan"),
+        "solves": len(ex.solve_time) if ex.solve_time is not None else n,
         "q_evals_per_plan": float(ex.q_evals.float().mean()),
         "pi_evals_per_plan": float(ex.pi_evals.float().mean()),
         "nodes_mean": float(ex.nodes.float().mean()),
@@ -67,7 +75,10 @@ def summarize(ex: Execution, geodesic: torch.Tensor, buckets: list[float]) -> di
         "path_length_ratio_median": _q((ex.path_length / geo)[succ], 0.5),
         "replans_mean": float(ex.replans.float().mean()),
         "status": {s: ex.status.count(s) for s in sorted(set(ex.status))},
+        "outcomes": {o: ex.outcome.count(o) for o in OUTCOMES},
     }
+    for o in OUTCOMES[1:]:  # flip_rate, stuck_rate, timed_out_rate
+        out[f"{'flip' if o == 'flipped' else o}_rate"] = ex.outcome.count(o) / n
     by = []
     for a, b in zip(buckets[:-1], buckets[1:]):
         m = (geodesic >= a) & (geodesic < b)

@@ -6,7 +6,11 @@ are given the plan's waypoints as goals one after the other. A waypoint is passe
 (the executing layer's goal test) or when its step budget is spent; a missed waypoint can trigger
 a re-plan from the current state. Closed-loop planners (``planner.closed_loop``) choose every next
 waypoint from the current state instead. Success = the env's goal reached within its step limit,
-whatever waypoint was being pursued.
+whatever waypoint was being pursued. An env failure (``keys.FAILED``: an ant that flipped) ends the
+episode as a failure. An episode that stays within ``stuck_radius`` of one point for
+``stuck_window`` actions is stuck: with ``replan`` it is re-planned from where it stands. Every
+episode ends ``reached``, ``flipped``, ``stuck`` or ``timed_out`` (``planners.outcomes``).
+Nothing here depends on the env beyond the space mappings and ``queue_reset``.
 """
 
 from __future__ import annotations
@@ -22,12 +26,14 @@ from envs.spaces import reached
 from hac import keys
 from hac.policy import HierarchicalPolicy
 from planners.base import Budget, Planner, PlanResult
+from planners.outcomes import StillClock, classify
 
 
 @dataclass
 class Execution:
     """Per episode ``(N,)``: outcome, executed steps and path length (in G), planning cost summed
-    over every plan made (first plan and re-plans), and the first plan's shape."""
+    over every plan made (first plan and re-plans), and the first plan's shape; ``outcome`` per
+    episode is one of ``planners.outcomes.OUTCOMES``."""
 
     success: torch.Tensor
     steps: torch.Tensor
@@ -39,7 +45,12 @@ class Execution:
     n_waypoints: torch.Tensor
     plan_length: torch.Tensor
     replans: torch.Tensor
+    failed: torch.Tensor | None = None  # (N,) bool: the env flagged a failure (a flip)
+    ended: torch.Tensor | None = None  # (N,) actions run until the episode ended (reached, failed or out of time)
     trajectory: torch.Tensor | None = None  # (T + 1, N, dim G): where each episode was, step by step
+    states: torch.Tensor | None = None  # (T + 1, N, dim S): the full states, step by step (e.g. the ant's torso in 3D)
+    solve_time: torch.Tensor | None = None  # (P,) wall time of every solve, first plans and re-plans
+    outcome: list[str] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
     plans: list[PlanResult] = field(default_factory=list)
 
@@ -53,13 +64,17 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
 @torch.no_grad()
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
-            max_replans: int = 3, progress: bool = False,
-            on_plan: Callable[[int, PlanResult, Planner], None] | None = None) -> Execution:
-    """Plan and run one episode per (start, goal) pair.
+            max_replans: int = 3, stuck_window: int | None = None, stuck_radius: float | None = None,
+            progress: bool = False, on_plan: Callable[[int, PlanResult, Planner], None] | None = None) -> Execution:
+    """Plan and run one episode per (start, goal) pair, ``starts``, ``goals (N, dim G)``: the env is
+    reset there first and each plan starts from the state the reset gave.
 
     ``env``: a transformed env with the policy's state (``hac.factory.with_policy_state``) whose
     batch size is ``len(starts)`` and whose base env has ``queue_reset``. ``waypoint_steps``:
     primitive steps allowed per waypoint (default H^(layer+1), a full window of the executing layer).
+    ``stuck_window`` / ``stuck_radius``: an episode that stays within ``stuck_radius`` (G's units;
+    default twice the goal threshold) of one point for ``stuck_window`` actions (default H^2) is
+    stuck; with ``replan`` it is then re-planned (at most ``max_replans`` re-plans in all).
     ``progress``: a progress bar over the plans (planning is the slow part). ``on_plan(episode,
     plan, planner)`` is called after every solve (first plans and re-plans), while the planner still
     holds that query's tree or roadmap (for visualisation).
@@ -67,13 +82,19 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     n, sp = starts.shape[0], agent.spaces
     dev = env.device
     starts, goals = starts.to(dev), goals.to(dev)
+    solve_times: list[float] = []
+
     def solve(b: int, start: torch.Tensor) -> PlanResult:
         plan = planner.solve(start, goals[b], budget=budget, rng=rng)
+        solve_times.append(plan.stats.wall_time)
         if on_plan is not None:
             on_plan(b, plan, planner)
         return plan
 
-    plans = [solve(b, starts[b]) for b in tqdm(range(n), desc=f"planning ({planner.name})", unit="plan",
+    env.base_env.queue_reset(starts, goals)  # every episode starts where its pair says (the ant: standing at rest)
+    td = env.reset()
+    s0 = td.get(keys.OBS)  # the states the plans start from
+    plans = [solve(b, s0[b]) for b in tqdm(range(n), desc=f"planning ({planner.name})", unit="plan",
                                                disable=not progress, dynamic_ncols=True)]
     m = plans[0].layer
     if any(p.layer != m for p in plans):
@@ -83,18 +104,26 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     per_wp = waypoint_steps if waypoint_steps is not None else agent.H ** (m + 1)
     if per_wp < 1:
         raise ValueError(f"waypoint_steps must be >= 1, got {per_wp}")
+    window = int(stuck_window) if stuck_window is not None else agent.H ** 2
+    radius = float(stuck_radius) if stuck_radius is not None else 2 * float(sp.goal_threshold.max())
+    if window < 1:
+        raise ValueError(f"stuck_window must be >= 1 action, got {window}")
+    if radius <= 0:
+        raise ValueError(f"stuck_radius must be > 0 (in G's units), got {radius}")
 
     out = Execution(
         success=torch.zeros(n, dtype=torch.bool), steps=torch.full((n,), max_steps), path_length=torch.zeros(n),
         plan_time=torch.tensor([p.stats.wall_time for p in plans]), q_evals=torch.tensor([p.stats.q_evals for p in plans]),
         pi_evals=torch.tensor([p.stats.pi_evals for p in plans]), nodes=torch.tensor([p.stats.nodes for p in plans]),
         n_waypoints=torch.tensor([len(p.waypoints) for p in plans]),
-        plan_length=torch.tensor([plan_length(sp.f_state_to_goal(starts[b]), plans[b].waypoints) for b in range(n)]),
+        plan_length=torch.tensor([plan_length(sp.f_state_to_goal(s0[b]), plans[b].waypoints) for b in range(n)]),
         replans=torch.zeros(n, dtype=torch.long), status=[p.status.value for p in plans], plans=list(plans),
     )
-    env.base_env.queue_reset(sp.f_state_to_goal(starts), goals)
-    td = env.reset()
-    trajectory = [sp.f_state_to_goal(td.get(keys.OBS)).cpu()]
+    states = [s0.cpu()]
+    trajectory = [sp.f_state_to_goal(states[0])]
+    clock = StillClock(trajectory[0].to(dev), radius)
+    failed = torch.zeros(n, dtype=torch.bool)
+    ended = torch.full((n,), max_steps)
     idx = [0] * n
     spent = torch.zeros(n, dtype=torch.long, device=dev)
     target = torch.zeros(n, sub.layers[m].goal_box.dim, device=dev)
@@ -111,17 +140,28 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         td = env.step(policy(td))
         s2 = td.get((keys.NEXT, keys.OBS))
         live = ~done
-        trajectory.append(torch.where(live.unsqueeze(-1), sp.f_state_to_goal(s2), trajectory[-1].to(dev)).cpu())
+        states.append(torch.where(live.unsqueeze(-1), s2, states[-1].to(dev)).cpu())
+        trajectory.append(sp.f_state_to_goal(states[-1]))
         out.path_length += torch.where(live, (sp.f_state_to_goal(s2) - sp.f_state_to_goal(s)).norm(dim=-1), 0.0).cpu()
         term = td.get((keys.NEXT, keys.TERMINATED)).reshape(n) & live
         out.success |= term.cpu()
         out.steps = torch.where(term.cpu(), t + 1, out.steps)
-        done |= td.get((keys.NEXT, keys.DONE)).reshape(n)
+        fail = td.get((keys.NEXT, keys.FAILED), None)
+        if fail is not None:
+            failed |= (fail.reshape(n) & live).cpu()
+        newly = td.get((keys.NEXT, keys.DONE)).reshape(n) & live
+        ended = torch.where(newly.cpu(), t + 1, ended)
+        done |= newly
         if bool(done.all()):
             break
         spent += 1
+        still = clock.update(sp.f_state_to_goal(s2))
+        stuck = (still >= window) & ~done
         hit = reached(sub.achieved(m, s2), target, sub.goal_threshold(m))
         missed = ~hit & (spent >= per_wp)
+        if replan:
+            missed |= stuck & (out.replans.to(dev) < max_replans)
+            clock.restart(stuck, sp.f_state_to_goal(s2))
         advance = (hit | missed) & ~done
         for b in torch.nonzero(advance).reshape(-1).tolist():
             if bool(missed[b]) and replan and int(out.replans[b]) < max_replans:
@@ -139,5 +179,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         spent = torch.where(advance, 0, spent)
         need = advance
         td = step_mdp(td)
-    out.trajectory = torch.stack(trajectory)
+    out.trajectory, out.states = torch.stack(trajectory), torch.stack(states)
+    out.failed, out.ended, out.solve_time = failed, ended, torch.tensor(solve_times)
+    out.outcome = classify(out.success, failed, out.trajectory, ended, window, radius)
     return out

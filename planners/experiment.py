@@ -11,9 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
-from envs.grid_maze import is_free, room_labels
 from envs.oracle import OracleAgent
-from envs.registry import KIND
 from hac.checkpoint import load_checkpoint
 from hac.evaluation import make_test_pairs
 from hac.factory import episode_limit, make_agent, make_env, with_policy_state
@@ -31,7 +29,7 @@ class EvalConfigError(ValueError):
 def make_planner(p: DictConfig) -> Planner:
     if p.name not in PLANNERS:
         raise EvalConfigError(f"planner={p.name!r} is unknown: pick one of {sorted(PLANNERS)}")
-    kwargs = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in p.items() if k != "name"}
+    kwargs = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in p.items() if k not in ("name", "label")}
     return PLANNERS[p.name](**kwargs)
 
 
@@ -48,6 +46,9 @@ def load_agent(cfg: DictConfig, out_dir: Path):
         env = make_env(run_cfg, 1, cfg.seed)
         a = cfg.agent
         agent = OracleAgent(env, int(cfg.layers), int(a.H), a.corner_margin, a.reach_fraction, a.buffer_states, cfg.seed)
+        if not agent.executable:
+            raise EvalConfigError(f"agent=oracle has no gait for env={cfg.env.name} (it scripts the critics, not the "
+                                  "joints): evaluate a trained checkpoint=<...> there, or the oracle on a point maze")
         return agent, run_cfg, "oracle"
     if cfg.checkpoint is None:
         raise EvalConfigError("give checkpoint=<file or MLflow run id> of a trained agent, or evaluate agent=oracle")
@@ -65,12 +66,13 @@ def load_agent(cfg: DictConfig, out_dir: Path):
     return agent, run_cfg, str(cfg.checkpoint)
 
 
-def query_pairs(cfg: DictConfig, run_cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
+def query_pairs(cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
+    """The seeded (start, goal) list, drawn by the env in G's units: ``cross_room`` (different rooms,
+    neither in a door) or ``uniform`` (both anywhere in free space)."""
     if cfg.pairs == "uniform":
-        return make_test_pairs(env.sample_pairs, cfg.episodes, cfg.pair_seed)
+        return make_test_pairs(lambda n, g: (env.sample_start(n, g), env.sample_free(n, g)), cfg.episodes, cfg.pair_seed)
     if cfg.pairs == "cross_room":
-        labels = room_labels(list(run_cfg.env.map), int(run_cfg.env.resize_factor))
-        return cross_room_pairs(env.sample_free, labels, cfg.episodes, cfg.pair_seed)
+        return cross_room_pairs(env.sample_start, env.sample_free, env.room_of, cfg.episodes, cfg.pair_seed)
     raise EvalConfigError(f"pairs={cfg.pairs!r} is unknown: pick cross_room or uniform")
 
 
@@ -82,8 +84,6 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     agent, run_cfg, source = load_agent(cfg, out_dir)
-    if KIND.get(run_cfg.env.name) != "point":
-        raise EvalConfigError(f"the planners run on point mazes so far; {source} was trained on env={run_cfg.env.name}")
     tracker = _tracker(cfg, source, run_cfg.env.name)
     try:  # from here on a failure closes the MLflow run as FAILED
         planner = make_planner(cfg.planner)
@@ -92,26 +92,28 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         max_steps = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
         env = make_env(run_cfg, n, cfg.seed + 7)
         env.max_steps = max_steps
-        starts, goals = query_pairs(cfg, run_cfg, env)
-        planner.setup(PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
+        starts, goals = query_pairs(cfg, env)
+        planner.setup(PlanningContext(agent, goal_valid=env.is_free))
         tenv = with_policy_state(env, HierarchicalPolicy(agent))
         rec, on_plan = _recorder(cfg, env, agent, planner, starts, goals, out_dir, tracker.run_id)
         t0 = time.perf_counter()
         ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
                      max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
-                     max_replans=cfg.execute.max_replans, progress=cfg.progress, on_plan=on_plan)
+                     max_replans=cfg.execute.max_replans, stuck_window=cfg.execute.stuck_window,
+                     stuck_radius=cfg.execute.stuck_radius, progress=cfg.progress, on_plan=on_plan)
         wall = time.perf_counter() - t0
         geo = env.geodesic(starts.cpu(), goals.cpu())
         summary = summarize(ex, geo, list(cfg.buckets))
         summary["wall_time_s"] = wall
         report = {
-            "planner": cfg.planner.name, "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
+            "planner": cfg.planner.name, "label": _label(cfg), "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
             "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
             "summary": summary,
             "episodes": {
                 "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
                 "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
                 "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
+                "outcome": ex.outcome, "replans": ex.replans.tolist(), "walked": _walked(ex),
                 "waypoints": [p.waypoints.tolist() for p in ex.plans],
             },
         }
@@ -128,13 +130,14 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         tracker.log_artifact(path)
         if rec is not None:
             for b in range(min(len(starts), int(cfg.viz.episodes))):
-                rec.log_path(b, ex.trajectory[:, b], bool(ex.success[b]))
+                rec.log_path(b, ex.trajectory[:, b], bool(ex.success[b]), ex.states[:, b])
             tracker.log_artifact(rec.close())
             from analysis.plan_plot import plan_figure
 
             data = rec.first_plan_data
             png = plan_figure(env.walls, data, starts[0], ex.plans[0].waypoints, ex.trajectory[:, 0], bool(ex.success[0]),
-                              out_dir / "plan_episode0.png", f"{cfg.planner.name}: episode 0, {ex.status[0]}")
+                              out_dir / "plan_episode0.png", f"{_label(cfg)}: episode 0, {ex.status[0]}, {ex.outcome[0]}",
+                              to_cells=env.to_cells)
             tracker.log_artifact(png)
     except BaseException:
         tracker.close("FAILED")
@@ -143,13 +146,23 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     return report
 
 
+def _label(cfg: DictConfig) -> str:
+    """The name a comparison shows: ``label=...``, else the planner config's ``label``, else its name."""
+    return str(cfg.get("label") or cfg.planner.get("label") or cfg.planner.name)
+
+
+def _walked(ex) -> list[list[list[float]]]:
+    """Each episode's walked path in G up to its end, to the millimetre (the cell's thousandth)."""
+    return [ex.trajectory[: int(ex.ended[b]) + 1, b].mul(1000).round().div(1000).tolist() for b in range(len(ex.success))]
+
+
 def _tracker(cfg: DictConfig, source: str, env_name: str):
     if cfg.logger.backend != "mlflow":
         return NullTracker()
     params = {"planner": OmegaConf.to_container(cfg.planner), "budget": OmegaConf.to_container(cfg.budget),
               "execute": OmegaConf.to_container(cfg.execute), "episodes": cfg.episodes, "pairs": cfg.pairs,
               "pair_seed": cfg.pair_seed, "seed": cfg.seed, "checkpoint": source}
-    kw = tracker_kwargs(cfg.logger.experiment or f"evaluate_{env_name}", cfg.logger.run_name or cfg.planner.name, params,
+    kw = tracker_kwargs(cfg.logger.experiment or f"evaluate_{env_name}", cfg.logger.run_name or _label(cfg), params,
                         {"planner": cfg.planner.name, "checkpoint": source, "env": env_name, "pairs": cfg.pairs})
     return MlflowTracker(tracking_uri=cfg.logger.tracking_uri, **kw)
 
@@ -163,9 +176,9 @@ def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_
     from analysis.rerun_viz import RerunRecorder
 
     rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id,
-                        curves=False)
+                        to_cells=env.to_cells, walls_3d=env.wall_boxes() if hasattr(env, "wall_boxes") else None, curves=False)
     rec.first_plan_data = None
-    probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell))
+    probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell), env.to_cells, env.from_cells)
     rec.log_geodesic(probe.geodesic)
     q, corr = probe(agent)
     rec.log_qmaps(None, q, goals[0].cpu(), corr)  # static: visible beside the trees on the plan_step timeline

@@ -7,8 +7,12 @@
   a subgoal from its policy (Algorithm 4, ``_propose``); the subgoal passes the collision check
   ``-Q_{i-1}(s, v) < threshold_{i-1}`` and goes down to layer i-1, until layer 1, whose
   interpolated subgoal joins the tree.
-- Algorithm 4: layer 1's subgoal is moved to ``interp_dist`` from the node (in goal space), and
-  layer 0's threshold is scaled by the same fraction.
+- Algorithm 4: layer 1's subgoal is moved to ``interp_dist`` from the node (in G's units: cells,
+  metres for the ant) and / or to ``interp_frac`` of the way (the seed's code: a third), and layer
+  0's threshold is scaled by the same fraction (``scale_threshold``; the seed's code does not).
+
+Nothing here depends on the env: nodes are points of G, a node's state is ``f_{G->S}`` (for the ant,
+standing at rest there), subgoals live in V and reach the tree through ``f_{V->G}``.
 
 Options for the paper's own diagnosis (section VII, noisy and long plans), off by default:
 ``smooth`` (shortcut the found path with the reachability check of ``smooth_layer``) and
@@ -37,13 +41,15 @@ class HACRRT(Planner):
     def __init__(self, goal_bias: float = 0.5, random_goal_prob: float = 0.1, thresholds: list[float] | float | None = None,
                  interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
                  smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
-                 tie_tol: float = 1e-4):
+                 tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {p}")
-        if interp_dist <= 0:
-            raise ValueError(f"interp_dist must be > 0, got {interp_dist}")
+        if interp_dist is not None and interp_dist <= 0:
+            raise ValueError(f"interp_dist must be > 0 (in G's units) or null (no cap), got {interp_dist}")
+        if interp_frac is not None and not 0 < interp_frac <= 1:
+            raise ValueError(f"interp_frac must be in (0, 1] or null, got {interp_frac}")
         if n_steps < 1:
             raise ValueError(f"n_steps (N, steps per layer) must be >= 1, got {n_steps}")
         if max_nodes < 2:
@@ -54,8 +60,9 @@ class HACRRT(Planner):
         self.smooth, self.smooth_layer, self.rewire = smooth, smooth_layer, rewire
         if interp_retries < 0:
             raise ValueError(f"interp_retries must be >= 0, got {interp_retries}")
-        if tie_tol < 0:
-            raise ValueError(f"tie_tol must be >= 0, got {tie_tol}")
+        if tie_tol is not None and tie_tol < 0:
+            raise ValueError(f"tie_tol must be >= 0 or null (Algorithm 3's plain loop), got {tie_tol}")
+        self.interp_frac, self.scale_threshold = interp_frac, scale_threshold
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.tree: Tree | None = None
 
@@ -142,7 +149,7 @@ class HACRRT(Planner):
                 if attempt:  # rejected: try half as far along the same line
                     here = sp.f_state_to_subgoal(s)
                     v, frac = here + (v - here) * 0.5, frac * 0.5
-                thr = self.thresholds[i - 1] * frac
+                thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
                 d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
                 if d >= thr:  # the collision check
                     if i == 1:
@@ -178,7 +185,9 @@ class HACRRT(Planner):
     def _nearest(self, i: int, g_star: torch.Tensor) -> tuple[int, torch.Tensor]:
         if i == self.context.agent.k - 1 and g_star is self._goal:
             d = self._top_distances()
-            if self.tie_tol > 1e-4:
+            if self.tie_tol is None:  # Algorithm 3's loop: the first (oldest) of the nearest
+                j = int(torch.argmin(d))
+            elif self.tie_tol > 1e-4:
                 j, _ = self.dist.nearest(i, self.tree.states, g_star, self.tie_tol)
             else:
                 j = int(torch.nonzero(d <= d.min() + 1e-4).max())  # ties: the newest node, as in LearnedDistance.nearest
@@ -197,7 +206,9 @@ class HACRRT(Planner):
             return v, 1.0
         here = sp.f_state_to_subgoal(s)
         gap = float((sp.f_subgoal_to_goal(v) - sp.f_subgoal_to_goal(here)).norm())
-        frac = min(1.0, self.interp_dist / gap) if gap > 0 else 1.0
+        frac = min(1.0, self.interp_dist / gap) if gap > 0 and self.interp_dist is not None else 1.0
+        if self.interp_frac is not None:  # the seed's code: a fixed part of the way (a third)
+            frac = min(frac, self.interp_frac)
         self._gap = gap
         return here + (v - here) * frac, frac
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from envs.four_rooms import PointMazeEnv
-from envs.grid_maze import FOUR_ROOMS, is_free, room_labels
+from envs.grid_maze import is_free
 from envs.oracle import OracleAgent
 from hac.factory import with_policy_state
 from hac.policy import HierarchicalPolicy
@@ -26,7 +26,7 @@ def _world(rf):
         H = SETTINGS[rf][0]
         env = PointMazeEnv(resize_factor=rf, num_envs=1, seed=0)
         agent = OracleAgent(env, 3, H, buffer_states=600, seed=1)
-        _cache[rf] = (env, agent, PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g)))
+        _cache[rf] = (env, agent, PlanningContext(agent, goal_valid=env.is_free))
     return _cache[rf]
 
 
@@ -37,7 +37,7 @@ def _planner(name, rf, **over):
 
 def _pairs(rf, n, seed=3):
     env, _, _ = _world(rf)
-    return cross_room_pairs(env.sample_free, room_labels(FOUR_ROOMS, rf), n, seed)
+    return cross_room_pairs(env.sample_start, env.sample_free, env.room_of, n, seed)
 
 
 BUDGET = Budget(max_time=None, max_iterations=3000)
@@ -144,7 +144,7 @@ def test_oracle_reaches_98_percent_of_cross_room_goals_on_the_55_maze(name):
     env, agent, ctx = _world(5)
     if name == "prm":  # a denser roadmap than the fast tests use: 1000 of 2000 buffer states (600 nodes gave 0.94)
         agent = OracleAgent(env, 3, 7, buffer_states=2000, seed=1)
-        ctx = PlanningContext(agent, goal_valid=lambda g: is_free(env.walls, g))
+        ctx = PlanningContext(agent, goal_valid=env.is_free)
     planner = PLANNERS[name](**{**SETTINGS[5][1][name], **({"smooth": True} if name == "rrt" else {"n_nodes": 1000})}).setup(ctx)
     starts, goals = _pairs(5, 50, seed=2024)
     big = PointMazeEnv(resize_factor=5, num_envs=50, seed=0)

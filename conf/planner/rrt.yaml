@@ -3,7 +3,10 @@ name: rrt
 goal_bias: 0.5          # top layer: probability of pursuing the query goal (else a uniform random goal in G)
 random_goal_prob: 0.1   # layers below the top: probability of a uniform random goal instead of the given subgoal
 thresholds: null        # collision check -Q_i < threshold_i for layers 0..k-2 (a number or a list); null: H - 0.5
-interp_dist: 2.0        # layer 1's subgoal is moved to at most this far (in G) from the tree node (sweep: 2.0 beat 0.5 and 1.0)
+interp_dist: 2.0        # layer 1's subgoal is moved to at most this far (in G's units: cells, metres on the ant) from
+                        # the tree node (point maze sweep: 2.0 beat 0.5 and 1.0); null: no cap
+interp_frac: null       # ... and to at most this part of the way (the seed's code: 0.333); null: no cap
+scale_threshold: true   # layer 0's threshold scaled by the interpolated fraction (ours; the seed's code: false)
 interp_retries: 0       # ours: on rejection retry at half the distance, this many times (0: the paper)
 n_steps: 10             # N: expansion steps per layer and call
 max_nodes: 20_000
@@ -11,4 +14,4 @@ smooth: false           # shortcut the found path with smooth_layer's reachabili
 smooth_layer: 0         # the layer whose check shortcuts, and that then executes the waypoints
 rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
 ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean
-tie_tol: 1.0e-4         # nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; see README)
+tie_tol: 1.0e-4         # null: Algorithm 3's plain loop (the oldest of the nearest); nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; see README)

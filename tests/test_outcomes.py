@@ -1,0 +1,106 @@
+"""How episodes end (reached / flipped / stuck / timed out) on hand-made trajectories, and re-planning a stuck agent."""
+
+import pytest
+import torch
+
+from envs.four_rooms import PointMazeEnv
+from hac.factory import with_policy_state
+from hac.policy import HierarchicalPolicy
+from planners import PLANNERS
+from planners.base import Budget, PlanningContext
+from planners.evaluation import summarize
+from planners.executor import execute
+from planners.outcomes import StillClock, classify, still_at_end
+from tests.helpers import plane_agent
+
+
+def _line(points, T):
+    """A (T + 1, 2) path through ``points`` at constant speed."""
+    pts = torch.tensor(points, dtype=torch.float32)
+    u = torch.linspace(0, len(pts) - 1, T + 1)
+    i = u.floor().long().clamp(max=len(pts) - 2)
+    f = (u - i).unsqueeze(-1)
+    return pts[i] * (1 - f) + pts[i + 1] * f
+
+
+def test_outcomes_of_hand_made_episodes():
+    T = 100
+    walk = _line([[0, 0], [10, 0]], T)  # moves all the time
+    stall = torch.cat([_line([[0, 0], [3, 0]], 40), torch.tensor([[3.0, 0.0]]).expand(60, 2)
+                       + 0.05 * torch.randn(60, 2, generator=torch.Generator().manual_seed(0))])  # jitters in place for 60
+    late = torch.cat([torch.zeros(60, 2), _line([[0, 0], [4, 0]], 40)])  # still first, then moves: not stuck at the end
+    flip = stall.clone()
+    traj = torch.stack([walk, stall, late, flip, walk], 1)  # (T + 1, 5, 2)
+    success = torch.tensor([False, False, False, False, True])
+    failed = torch.tensor([False, False, False, True, False])
+    steps = torch.full((5,), T)
+    out = classify(success, failed, traj, steps, window=50, radius=0.5)
+    assert out == ["timed_out", "stuck", "timed_out", "flipped", "reached"]
+    assert classify(success, failed, traj, steps, window=80, radius=0.5)[1] == "timed_out"  # still for ~66 actions, not 80
+    assert classify(success, failed, traj, steps, window=50, radius=0.01)[1] == "timed_out"  # the jitter is progress at 1 cm
+
+
+def test_an_episode_is_judged_on_its_own_last_actions():
+    """After an episode ended its position repeats: those repeats do not make it stuck."""
+    walk = _line([[0, 0], [10, 0]], 30)
+    traj = torch.cat([walk, walk[-1:].expand(70, 2)]).unsqueeze(1)  # ended at 30, padded to 100
+    assert int(still_at_end(traj, torch.tensor([30]), 0.5)[0]) == 0
+    assert int(still_at_end(traj, torch.tensor([100]), 0.5)[0]) == 70
+
+
+def test_still_clock_restarts_when_moved_beyond_the_radius():
+    c = StillClock(torch.zeros(2, 2), 1.0)
+    for _ in range(3):
+        age = c.update(torch.tensor([[0.5, 0.0], [0.0, 0.0]]))
+    assert age.tolist() == [3, 3]
+    assert c.update(torch.tensor([[1.6, 0.0], [0.9, 0.0]])).tolist() == [0, 4]  # 1.6 from the anchor: moved
+    c.restart(torch.tensor([False, True]), torch.tensor([[1.6, 0.0], [0.9, 0.0]]))
+    assert c.age.tolist() == [0, 0]
+    with pytest.raises(ValueError, match="radius must be > 0"):
+        StillClock(torch.zeros(1, 2), 0.0)
+
+
+def test_summary_counts_outcome_rates():
+    from planners.executor import Execution
+
+    z = torch.zeros(4)
+    ex = Execution(success=torch.tensor([True, False, False, False]), steps=z, path_length=z + 1, plan_time=z, q_evals=z,
+                   pi_evals=z, nodes=z, n_waypoints=z, plan_length=z, replans=z,
+                   outcome=["reached", "flipped", "stuck", "stuck"], solve_time=torch.tensor([0.1, 0.2, 0.3, 0.4, 0.5]))
+    s = summarize(ex, torch.ones(4), [0, 10])
+    assert s["outcomes"] == {"reached": 1, "flipped": 1, "stuck": 2, "timed_out": 0}
+    assert (s["flip_rate"], s["stuck_rate"], s["timed_out_rate"]) == (0.25, 0.5, 0.0)
+    assert s["solves"] == 5 and s["solve_time_median_s"] == pytest.approx(0.3)
+
+
+def test_a_stuck_agent_is_replanned_from_where_it_stands():
+    """The first plan's waypoint lies straight across the wall at column 5: a layer that walks in a
+    straight line presses against it and stays put. With re-planning on, the executor sees it is
+    stuck and plans again (straight to the goal, in the same room); without, it stays stuck."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = plane_agent(2, 5, env)  # straight lines, walls ignored: the env's walls stop it
+
+    class Across(PLANNERS["vanilla"]):
+        calls = 0
+
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            Across.calls += 1
+            if Across.calls == 1:
+                plan.waypoints = torch.cat([torch.tensor([[1.5, 8.5]]), plan.waypoints])  # behind the wall
+            plan.layer = 0
+            return plan
+
+    s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[3.5, 1.5]])
+    tenv = with_policy_state(env, HierarchicalPolicy(agent))
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    for replan in (True, False):
+        Across.calls = 0
+        ex = execute(Across().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                     max_steps=60, waypoint_steps=1000, replan=replan, stuck_window=8, stuck_radius=0.3)
+        if replan:
+            assert Across.calls == 2 and int(ex.replans[0]) == 1
+            assert ex.outcome == ["reached"] and bool(ex.success[0])
+            assert 8 < int(ex.steps[0]) < 30  # stuck for 8 actions first, then straight to the goal
+        else:
+            assert Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
