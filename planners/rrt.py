@@ -15,7 +15,8 @@ Nothing here depends on the env: nodes are points of G, a node's state is ``f_{G
 standing at rest there), subgoals live in V and reach the tree through ``f_{V->G}``.
 
 Options for the paper's own diagnosis (section VII, noisy and long plans), off by default:
-``smooth`` (shortcut the found path with the reachability check of ``smooth_layer``) and
+``smooth`` (shortcut the found path with the reachability check of ``smooth_layer``, which then
+executes the waypoints: layer 0 .. the top, whose goals are in G and whose check is ``-Q < H - 0.5``) and
 ``rewire`` (RRT*-style: each new node takes the cheapest reachable parent, and re-parents the
 nodes it can reach more cheaply). ``interp_retries`` (ours): when layer 0 rejects layer 1's
 interpolated subgoal, try again at half the distance along the same line, up to that many times.
@@ -41,7 +42,8 @@ class HACRRT(Planner):
     def __init__(self, goal_bias: float = 0.5, random_goal_prob: float = 0.1, thresholds: list[float] | float | None = None,
                  interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
                  smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
-                 tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True):
+                 tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
+                 smooth_threshold: float | None = None, execute_layer: int | None = None):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -62,7 +64,10 @@ class HACRRT(Planner):
             raise ValueError(f"interp_retries must be >= 0, got {interp_retries}")
         if tie_tol is not None and tie_tol < 0:
             raise ValueError(f"tie_tol must be >= 0 or null (Algorithm 3's plain loop), got {tie_tol}")
-        self.interp_frac, self.scale_threshold = interp_frac, scale_threshold
+        if smooth_threshold is not None and smooth_threshold <= 0:
+            raise ValueError(f"smooth_threshold must be > 0 (it bounds -Q, in steps) or null, got {smooth_threshold}")
+        self.interp_frac, self.scale_threshold, self.smooth_threshold = interp_frac, scale_threshold, smooth_threshold
+        self.execute_layer = execute_layer
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.tree: Tree | None = None
 
@@ -81,8 +86,10 @@ class HACRRT(Planner):
             raise ValueError(f"thresholds needs one value per layer 0..k-2 ({agent.k - 1} values), got {len(t)}")
         if any(x <= 0 for x in t):
             raise ValueError(f"thresholds must be > 0 (they bound -Q, in steps), got {t}")
-        if not 0 <= self.smooth_layer <= agent.k - 2:
-            raise ValueError(f"smooth_layer must be in [0, {agent.k - 2}], got {self.smooth_layer}")
+        if self.execute_layer is not None and not 0 <= self.execute_layer <= agent.k - 1:
+            raise ValueError(f"execute_layer must be in [0, {agent.k - 1}] or null, got {self.execute_layer}")
+        if not 0 <= self.smooth_layer <= agent.k - 1:
+            raise ValueError(f"smooth_layer must be in [0, {agent.k - 1}], got {self.smooth_layer}")
         self.thresholds = t
         self.dist = LearnedDistance(agent, self.ensemble_reduce)
         return self
@@ -127,6 +134,8 @@ class HACRRT(Planner):
         if self.smooth:
             points = self._shortcut(points)
             layer = self.smooth_layer
+        if self.execute_layer is not None:
+            layer = self.execute_layer
         cost = float(self.tree.costs()[end]) if status is not Status.FAILED else float("inf")
         stats.wall_time = time.perf_counter() - t0
         return PlanResult(status, points[1:], layer, cost, stats)
@@ -252,10 +261,10 @@ class HACRRT(Planner):
     def _shortcut(self, points: torch.Tensor) -> torch.Tensor:
         """Greedy shortcut: from each kept point jump to the farthest later point that
         ``smooth_layer`` deems reachable (``-Q < threshold``); one batched check per kept point."""
-        sp, m = self.context.spaces, self.smooth_layer
-        thr = self.thresholds[m]
+        sp, m, agent = self.context.spaces, self.smooth_layer, self.context.agent
+        thr = self.smooth_threshold or (self.thresholds[m] if m < agent.k - 1 else agent.H - 0.5)
         states = sp.f_goal_to_state(points)
-        goals = sp.f_goal_to_subgoal(points)
+        goals = agent.to_layer_goal(m, points)
         keep, i, last = [0], 0, points.shape[0] - 1
         while i < last:
             later = goals[i + 1 :]

@@ -1,0 +1,93 @@
+"""Benchmark (not CI): the paper's comparison on a trained ant, every planner setting on the same pairs.
+
+    python bench/ant_planners.py --checkpoint outputs/ant_fr_s0/checkpoints/best.pt --json bench/results/ant_planners_s0.json
+    python bench/ant_planners.py --checkpoint ... --only vanilla rrt_best --episodes 100 --pair-seed 777 [hydra overrides ...]
+
+Each setting is one ``evaluate.py`` run (tracked in MLflow, experiment ``evaluate_<env>``, named
+after the setting) on ``--episodes`` cross-room pairs drawn with ``--pair-seed`` (the training
+runs test on pairs of their own draw, so these are pairs no checkpoint was selected on). Writes
+JSON (per setting: the summary, outcomes, plan times, the overrides) and prints the comparison
+table (``analysis.compare.table``). Extra arguments are Hydra overrides given to every setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from analysis.compare import table  # noqa: E402
+from planners.experiment import evaluate_from_config  # noqa: E402
+
+SETTINGS = {
+    "vanilla": ["planner=vanilla"],
+    "vanilla_replan": ["planner=vanilla", "execute.replan=true"],
+    # the seed's own settings: layer 0 walks the path, 50 actions a waypoint, no re-planning
+    "rrt_paper": ["planner=rrt_paper", "execute.waypoint_steps=50"],
+    "rrt": ["planner=rrt"],
+    "rrt_replan": ["planner=rrt", "planner.tie_tol=0.3", "execute.replan=true"],
+    # ours: shortcut the tree's path with layer 1's check; layers 0-1 walk it (H^2 actions a waypoint)
+    "rrt_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3"],
+    "rrt_l1_replan": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
+                      "execute.replan=true"],
+    # ours: the whole hierarchy walks the tree's path, shortcut to hops the top layer deems within
+    # smooth_threshold of its own actions (waypoints at the doors instead of one far goal)
+    "rrt_top": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=2", "planner.smooth_threshold=2.0",
+                "planner.tie_tol=0.3", "execute.replan=true"],
+    "rrt_top_fast": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=2", "planner.smooth_threshold=2.0",
+                     "planner.tie_tol=0.3", "execute.replan=true", "budget.max_time=0.1"],
+    # the same without the shortcut: every tree node is a waypoint (paper VII-A: uneven waypoints tilt ants)
+    "rrt_top_nosmooth": ["planner=rrt", "planner.execute_layer=2", "planner.tie_tol=0.3", "execute.replan=true",
+                         "budget.max_time=0.1"],
+    "prm": ["planner=prm"],
+    "prm_replan": ["planner=prm", "execute.replan=true"],
+    "prm_l1": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
+    "prm_top": ["planner=prm", "planner.layer=2", "planner.max_dist=2.5", "execute.replan=true"],
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True, help="a trained checkpoint (file or MLflow run id)")
+    ap.add_argument("--only", nargs="+", default=None, choices=sorted(SETTINGS), help="settings to run (default: all)")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--pair-seed", type=int, default=777)
+    ap.add_argument("--json", default=None, help="JSON path (default bench/results/ant_planners.json); merged with what is there")
+    ap.add_argument("--out-dir", default="outputs/ant_planners", help="each setting's evaluate run dir goes under here")
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides for every setting, e.g. budget.max_time=1.0")
+    args = ap.parse_args()
+    path = Path(args.json or ROOT / "bench" / "results" / "ant_planners.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    result = json.loads(path.read_text()) if path.exists() else {"settings": {}}
+    result.update({"checkpoint": args.checkpoint, "episodes": args.episodes, "pair_seed": args.pair_seed,
+                   "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()}})
+    reports = []
+    for name in args.only or list(SETTINGS):
+        over = [f"checkpoint={args.checkpoint}", f"episodes={args.episodes}", f"pair_seed={args.pair_seed}", "pairs=cross_room",
+                f"label={name}", "progress=false", *SETTINGS[name], *args.overrides]
+        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+            cfg = compose("evaluate", overrides=over)
+        t0 = time.perf_counter()
+        rep = evaluate_from_config(cfg, Path(args.out_dir) / name)
+        wall = time.perf_counter() - t0
+        s = rep["summary"]
+        result["settings"][name] = {"overrides": over, "wall_time_s": round(wall, 1), "summary": s,
+                                    "env_steps": int(sum(rep["episodes"]["steps"]))}
+        reports.append(rep)
+        print(f"{name}: success {s['success_rate']:.2f} [{s['success_ci95_low']:.2f}, {s['success_ci95_high']:.2f}] "
+              f"outcomes {s['outcomes']} solve median {s['solve_time_median_s'] * 1e3:.1f} ms ({wall:.0f} s)", flush=True)
+        path.write_text(json.dumps(result, indent=1))
+    print(table(reports))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
