@@ -40,12 +40,10 @@ SETTINGS = {
                       "execute.replan=true"],
     # ours: the whole hierarchy walks the tree's path, shortcut to hops the top layer deems within
     # smooth_threshold of its own actions (waypoints at the doors instead of one far goal)
-    "rrt_top": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=2", "planner.smooth_threshold=2.0",
-                "planner.tie_tol=0.3", "execute.replan=true"],
-    "rrt_top_fast": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=2", "planner.smooth_threshold=2.0",
-                     "planner.tie_tol=0.3", "execute.replan=true", "budget.max_time=0.1"],
+    "rrt_top": ["planner=rrt_top", "execute.replan=true", "budget.max_time=0.1"],
+    "rrt_top_2s": ["planner=rrt_top", "execute.replan=true"],
     # the same without the shortcut: every tree node is a waypoint (paper VII-A: uneven waypoints tilt ants)
-    "rrt_top_nosmooth": ["planner=rrt", "planner.execute_layer=2", "planner.tie_tol=0.3", "execute.replan=true",
+    "rrt_top_nosmooth": ["planner=rrt_top", "planner.smooth=false", "planner.execute_layer=-1", "execute.replan=true",
                          "budget.max_time=0.1"],
     "prm": ["planner=prm"],
     "prm_replan": ["planner=prm", "execute.replan=true"],

@@ -86,6 +86,10 @@ class HACRRT(Planner):
             raise ValueError(f"thresholds needs one value per layer 0..k-2 ({agent.k - 1} values), got {len(t)}")
         if any(x <= 0 for x in t):
             raise ValueError(f"thresholds must be > 0 (they bound -Q, in steps), got {t}")
+        # negative layers count from the top, as Python indices (-1: the top layer)
+        self.smooth_layer = self.smooth_layer + agent.k if self.smooth_layer < 0 else self.smooth_layer
+        if self.execute_layer is not None and self.execute_layer < 0:
+            self.execute_layer += agent.k
         if self.execute_layer is not None and not 0 <= self.execute_layer <= agent.k - 1:
             raise ValueError(f"execute_layer must be in [0, {agent.k - 1}] or null, got {self.execute_layer}")
         if not 0 <= self.smooth_layer <= agent.k - 1:

@@ -16,7 +16,8 @@ from planners.evaluation import cross_room_pairs
 
 H = 9
 # PRM edges below 1.5 m: the oracle's buffer states keep 0.5 m from every cell edge
-KW = {"vanilla": {}, "rrt": {"interp_dist": 1.0, "interp_retries": 2}, "prm": {"n_nodes": 400, "max_dist": 6.0}}
+KW = {"vanilla": {}, "rrt": {"interp_dist": 1.0, "interp_retries": 2}, "prm": {"n_nodes": 400, "max_dist": 6.0},
+      "rrt_top": {"interp_dist": 1.0, "interp_retries": 2, "smooth": True, "smooth_layer": 2, "smooth_threshold": 1.2}}
 
 
 @pytest.fixture(scope="module")
@@ -36,10 +37,10 @@ def test_cross_room_pairs_are_in_metres_and_in_different_rooms(ant_world):
     assert float(env.geodesic(s, g).median()) > 5.0  # cross-room: metres apart, around walls
 
 
-@pytest.mark.parametrize("name", ["vanilla", "rrt", "prm"])
+@pytest.mark.parametrize("name", ["vanilla", "rrt", "prm", "rrt_top"])
 def test_planners_give_free_connected_waypoint_chains_on_the_ant_maze(ant_world, name):
     env, agent, ctx = ant_world
-    planner = PLANNERS[name](**KW[name]).setup(ctx)
+    planner = PLANNERS[name.split("_")[0]](**KW[name]).setup(ctx)
     starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 3, 7)
     dist = LearnedDistance(agent)
     for s, g in zip(starts, goals):
@@ -53,7 +54,9 @@ def test_planners_give_free_connected_waypoint_chains_on_the_ant_maze(ant_world,
         m = plan.layer
         d = dist(m, agent.spaces.f_goal_to_state(pts[:-1]), agent.to_layer_goal(m, pts[1:]))
         assert bool((d < agent.H).all()), d  # each hop within one window of the executing layer
-        if name != "vanilla":
+        if name == "rrt_top":  # shortcut by the top layer's check (the oracle's top layer reaches the goal in one action)
+            assert m == 2 and bool((d < 1.2).all()), d
+        if name in ("rrt", "prm"):
             # every hop is short in metres: around the walls, not through them
             hop_geo = env.geodesic(pts[:-1], pts[1:])
             hop_line = (pts[1:] - pts[:-1]).norm(dim=-1)

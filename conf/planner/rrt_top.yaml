@@ -1,0 +1,12 @@
+# HAC-RRT whose path the whole hierarchy walks (ours, for the ant): the tree grows as in planner=rrt;
+# its path is shortcut to the hops the top layer deems within smooth_threshold of its own actions, and
+# those waypoints (doors, corners) become the top layer's goals in turn, with re-planning when stuck:
+#   python evaluate.py planner=rrt_top execute.replan=true checkpoint=<ant best.pt>
+defaults:
+  - rrt
+  - _self_
+label: rrt_top
+smooth: true
+smooth_layer: -1        # the top layer (negative: counted from the top)
+smooth_threshold: 2.0   # hops the top layer reaches in < 2 of its actions
+tie_tol: 0.3
