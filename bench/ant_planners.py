@@ -31,7 +31,7 @@ SETTINGS = {
     "vanilla": ["planner=vanilla"],
     "vanilla_replan": ["planner=vanilla", "execute.replan=true"],
     # the seed's own settings: layer 0 walks the path, 50 actions a waypoint, no re-planning
-    "rrt_paper": ["planner=rrt_paper", "execute.waypoint_steps=50"],
+    "rrt_paper": ["planner=rrt_paper"],
     "rrt": ["planner=rrt"],
     "rrt_replan": ["planner=rrt", "planner.tie_tol=0.3", "execute.replan=true"],
     # ours: shortcut the tree's path with layer 1's check; layers 0-1 walk it (H^2 actions a waypoint)
@@ -48,7 +48,7 @@ SETTINGS = {
     "prm": ["planner=prm"],
     "prm_replan": ["planner=prm", "execute.replan=true"],
     "prm_l1": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
-    "prm_top": ["planner=prm", "planner.layer=2", "planner.max_dist=2.5", "execute.replan=true"],
+    "prm_top": ["planner=prm_top", "execute.replan=true"],
 }
 
 

@@ -118,6 +118,7 @@ class Planner:
 
     name = "planner"
     closed_loop = False  # True: the executor asks ``select_waypoint`` whenever it needs the next target
+    waypoint_steps: int | None = None  # primitive steps a waypoint gets when the executor is not told (None: H^(layer+1))
 
     def __init__(self):
         self.context: PlanningContext | None = None

@@ -71,7 +71,8 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
 
     ``env``: a transformed env with the policy's state (``hac.factory.with_policy_state``) whose
     batch size is ``len(starts)`` and whose base env has ``queue_reset``. ``waypoint_steps``:
-    primitive steps allowed per waypoint (default H^(layer+1), a full window of the executing layer).
+    primitive steps allowed per waypoint (default: the planner's ``waypoint_steps``, else H^(layer+1),
+    a full window of the executing layer).
     ``stuck_window`` / ``stuck_radius``: an episode that stays within ``stuck_radius`` (G's units;
     default twice the goal threshold) of one point for ``stuck_window`` actions (default H^2) is
     stuck; with ``replan`` it is then re-planned (at most ``max_replans`` re-plans in all).
@@ -101,7 +102,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         raise ValueError("all plans of one batch must be executed by the same layer")
     sub = agent.sub(m)
     policy = HierarchicalPolicy(sub, explore=False)
-    per_wp = waypoint_steps if waypoint_steps is not None else agent.H ** (m + 1)
+    per_wp = next((x for x in (waypoint_steps, planner.waypoint_steps) if x is not None), agent.H ** (m + 1))
     if per_wp < 1:
         raise ValueError(f"waypoint_steps must be >= 1, got {per_wp}")
     window = int(stuck_window) if stuck_window is not None else agent.H ** 2

@@ -42,6 +42,8 @@ class BufferPRM(Planner):
 
     def setup(self, context) -> BufferPRM:
         super().setup(context)
+        if self.layer < 0:  # counted from the top, as a Python index (-1: the top layer)
+            self.layer += context.agent.k
         if not 0 <= self.layer < context.agent.k:
             raise ValueError(f"prm layer must be in [0, {context.agent.k - 1}], got {self.layer}")
         if getattr(context.agent.layers[self.layer], "buffer", None) is None:

@@ -43,7 +43,7 @@ class HACRRT(Planner):
                  interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
                  smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
-                 smooth_threshold: float | None = None, execute_layer: int | None = None):
+                 smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -67,7 +67,9 @@ class HACRRT(Planner):
         if smooth_threshold is not None and smooth_threshold <= 0:
             raise ValueError(f"smooth_threshold must be > 0 (it bounds -Q, in steps) or null, got {smooth_threshold}")
         self.interp_frac, self.scale_threshold, self.smooth_threshold = interp_frac, scale_threshold, smooth_threshold
-        self.execute_layer = execute_layer
+        if waypoint_steps is not None and waypoint_steps < 1:
+            raise ValueError(f"waypoint_steps must be >= 1 or null, got {waypoint_steps}")
+        self.execute_layer, self.waypoint_steps = execute_layer, waypoint_steps
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.tree: Tree | None = None
 

@@ -105,7 +105,7 @@ def tiny_ant(tmp_path_factory):
     return conf_dir, train_from_config(cfg, tmp_path_factory.mktemp("tiny_ant")).last_checkpoint
 
 
-PLANS = {"vanilla": [], "rrt": ["budget.max_time=0.2"], "rrt_paper": ["budget.max_time=0.2", "execute.waypoint_steps=50"],
+PLANS = {"vanilla": [], "rrt": ["budget.max_time=0.2"], "rrt_paper": ["budget.max_time=0.2"],
          "rrt_smooth": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "budget.max_time=0.2"],
          "prm": ["planner.n_nodes=100"]}
 

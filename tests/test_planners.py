@@ -173,10 +173,12 @@ def test_executor_replans_when_a_waypoint_is_missed():
 
     s, g = torch.tensor([[1.5, 1.5]]), torch.tensor([[2.5, 3.5]])
     tenv = with_policy_state(PointMazeEnv(num_envs=1, seed=0), HierarchicalPolicy(agent))
-    for replan, n_calls in ((True, 2), (False, 1)):
+    for replan, n_calls, told in ((True, 2, True), (False, 1, True), (True, 2, False)):
         Detour.calls = 0
-        ex = execute(Detour().setup(ctx), agent, tenv, s, g, budget=BUDGET, rng=torch.Generator(), max_steps=60,
-                     waypoint_steps=5, replan=replan)
+        planner = Detour().setup(ctx)
+        planner.waypoint_steps = None if told else 5  # the executor's argument, else the planner's own wish
+        ex = execute(planner, agent, tenv, s, g, budget=BUDGET, rng=torch.Generator(), max_steps=60,
+                     waypoint_steps=5 if told else None, replan=replan)
         assert Detour.calls == n_calls and int(ex.replans[0]) == n_calls - 1
         assert bool(ex.success[0])  # with replan: straight to the goal; without: on to the next waypoint, the goal
         assert int(ex.steps[0]) > 5  # the first 5 steps went toward the detour

@@ -13,6 +13,7 @@ max_nodes: 20_000
 smooth: false           # shortcut the found path with smooth_layer's reachability check (paper section VII)
 smooth_layer: 0         # the layer whose check shortcuts, and that then executes the waypoints (0 .. the top; -1: the top)
 execute_layer: null     # the layer that executes the waypoints (with the layers below); null: smooth_layer if smooth, else 0
+waypoint_steps: null    # primitive steps per waypoint unless execute.waypoint_steps is set; null: H ** (layer + 1)
 smooth_threshold: null  # the shortcut's check -Q < this; null: smooth_layer's threshold (H - 0.5 for the top layer)
 rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
 ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean

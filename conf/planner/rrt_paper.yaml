@@ -1,6 +1,6 @@
 # HAC-RRT with the seed's own settings (its public code, see ../shared/NOTES.md), the ones behind the
 # paper's ant table (HAC-RRT 50% against vanilla 90%). Run it as the paper did:
-#   python evaluate.py planner=rrt_paper execute.waypoint_steps=50 checkpoint=<ant best.pt>
+#   python evaluate.py planner=rrt_paper checkpoint=<ant best.pt>
 # (only layer 0 walks the path, at most 50 actions a waypoint, no re-planning).
 defaults:
   - rrt
@@ -12,4 +12,5 @@ interp_frac: 0.333      # ... layer 1 steps a third of the way to its policy's p
 scale_threshold: false  # the check uses the plain threshold
 tie_tol: null           # Algorithm 3's plain loop: the first node with the least -Q
 smooth: false
+waypoint_steps: 50      # layer 0 gets at most 50 actions a waypoint
 label: rrt_paper
