@@ -10,3 +10,5 @@ smooth: true
 smooth_layer: -1        # the top layer (negative: counted from the top)
 smooth_threshold: 2.0   # hops the top layer reaches in < 2 of its actions
 tie_tol: 0.3
+interp_dist: 1.0        # m on the ant: layer 1's subgoal at most 1 m from the node (2 m: most samples rejected)
+scale_threshold: false  # layer 0's check at its full threshold (scaled, a 1 m hop was rejected half the time)
