@@ -102,7 +102,23 @@ class SweepCallback(Callback):
 
 
 def _experiment_name(config) -> str:
-    return f"evaluate_{config.env.name}" if "planner" in config else config.env.name
+    """``evaluate_<env>`` for evaluations (the checkpoint's env when it is a file), else the env's name."""
+    if "planner" not in config:
+        return config.env.name
+    return f"evaluate_{_checkpoint_env(config.get('checkpoint')) or config.env.name}"
+
+
+def _checkpoint_env(checkpoint) -> str | None:
+    """The env a checkpoint file was trained on (memory-mapped: its replay buffers are not read); None
+    for a run id or an unreadable file (the jobs then say what is wrong)."""
+    if checkpoint is None or not Path(str(checkpoint)).is_file():
+        return None
+    try:
+        import torch
+
+        return torch.load(str(checkpoint), map_location="cpu", weights_only=False, mmap=True)["config"]["env"]["name"]
+    except Exception:  # noqa: BLE001 - not a checkpoint: the jobs report it
+        return None
 
 
 def tracker_kwargs(experiment: str, run_name: str | None, params: dict, tags: dict) -> dict:

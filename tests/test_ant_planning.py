@@ -173,3 +173,15 @@ def test_a_flip_ends_the_episode_as_a_failure(tiny_ant):
                  budget=Budget(max_time=1.0), rng=torch.Generator(), max_steps=40)
     assert ex.outcome == ["flipped", "flipped"] and bool(ex.failed.all()) and not bool(ex.success.any())
     assert bool((ex.ended < 40).all())  # ended at the flip, not at the time limit
+
+
+def test_an_evaluation_sweep_on_an_ant_checkpoint_is_tracked_under_the_ants_experiment(tiny_ant):
+    from omegaconf import OmegaConf
+
+    from analysis.sweep_tracking import _experiment_name
+
+    _, ckpt = tiny_ant
+    cfg = OmegaConf.create({"planner": {"name": "rrt"}, "env": {"name": "four_rooms"}, "checkpoint": str(ckpt)})
+    assert _experiment_name(cfg) == "evaluate_ant"  # not the evaluate config's default env
+    cfg.checkpoint = None
+    assert _experiment_name(cfg) == "evaluate_four_rooms"  # agent=oracle: the env of the config
