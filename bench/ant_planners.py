@@ -45,10 +45,13 @@ SETTINGS = {
     # the same without the shortcut: every tree node is a waypoint (paper VII-A: uneven waypoints tilt ants)
     "rrt_top_nosmooth": ["planner=rrt_top", "planner.smooth=false", "planner.execute_layer=-1", "execute.replan=true",
                          "budget.max_time=0.1"],
+    # the same, the layers below finishing their subgoals when the top layer's waypoint changes
+    "rrt_top_keep": ["planner=rrt_top", "execute.replan=true", "budget.max_time=0.1", "execute.reset_on_waypoint=false"],
     "prm": ["planner=prm"],
     "prm_replan": ["planner=prm", "execute.replan=true"],
     "prm_l1": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
+    "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }
 
 

@@ -65,6 +65,7 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
             max_replans: int = 3, stuck_window: int | None = None, stuck_radius: float | None = None,
+            reset_on_waypoint: bool = True,
             progress: bool = False, on_plan: Callable[[int, PlanResult, Planner], None] | None = None) -> Execution:
     """Plan and run one episode per (start, goal) pair, ``starts``, ``goals (N, dim G)``: the env is
     reset there first and each plan starts from the state the reset gave.
@@ -76,6 +77,9 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     ``stuck_window`` / ``stuck_radius``: an episode that stays within ``stuck_radius`` (G's units;
     default twice the goal threshold) of one point for ``stuck_window`` actions (default H^2) is
     stuck; with ``replan`` it is then re-planned (at most ``max_replans`` re-plans in all).
+    ``reset_on_waypoint``: each new waypoint restarts the executing layers (their subgoals dropped);
+    False: only the executing layer's goal changes and the layers below finish the subgoals they
+    pursue (an ant mid-stride is not handed a new subgoal at once). A re-plan always restarts them.
     ``progress``: a progress bar over the plans (planning is the slow part). ``on_plan(episode,
     plan, planner)`` is called after every solve (first plans and re-plans), while the planner still
     holds that query's tree or roadmap (for visualisation).
@@ -129,6 +133,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     spent = torch.zeros(n, dtype=torch.long, device=dev)
     target = torch.zeros(n, sub.layers[m].goal_box.dim, device=dev)
     need = torch.ones(n, dtype=torch.bool, device=dev)
+    fresh = torch.ones(n, dtype=torch.bool, device=dev)  # the hierarchy starts afresh (new episode, re-plan)
     done = torch.zeros(n, dtype=torch.bool, device=dev)
     for t in range(max_steps):
         s = td.get(keys.OBS)
@@ -136,7 +141,8 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
             plan = plans[b]
             w = planner.select_waypoint(s[b], plan) if planner.closed_loop else plan.waypoints[min(idx[b], len(plan.waypoints) - 1)]
             target[b] = sub.to_layer_goal(m, w)
-        td.set(keys.IS_INIT, td.get(keys.IS_INIT) | need.reshape(td.get(keys.IS_INIT).shape))
+        restart = need & (fresh | reset_on_waypoint)
+        td.set(keys.IS_INIT, td.get(keys.IS_INIT) | restart.reshape(td.get(keys.IS_INIT).shape))
         td.set(keys.DESIRED_GOAL, target.clone())
         td = env.step(policy(td))
         s2 = td.get((keys.NEXT, keys.OBS))
@@ -164,12 +170,14 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
             missed |= stuck & (out.replans.to(dev) < max_replans)
             clock.restart(stuck, sp.f_state_to_goal(s2))
         advance = (hit | missed) & ~done
+        fresh = torch.zeros(n, dtype=torch.bool, device=dev)
         for b in torch.nonzero(advance).reshape(-1).tolist():
             if bool(missed[b]) and replan and int(out.replans[b]) < max_replans:
                 plans[b] = solve(b, s2[b])
                 if plans[b].layer != m:
                     raise ValueError("a re-plan must be executed by the same layer as the first plan")
                 idx[b] = 0
+                fresh[b] = True
                 out.replans[b] += 1
                 st = plans[b].stats
                 out.plan_time[b] += st.wall_time

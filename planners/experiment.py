@@ -100,7 +100,8 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
                      max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
                      max_replans=cfg.execute.max_replans, stuck_window=cfg.execute.stuck_window,
-                     stuck_radius=cfg.execute.stuck_radius, progress=cfg.progress, on_plan=on_plan)
+                     stuck_radius=cfg.execute.stuck_radius, reset_on_waypoint=cfg.execute.get("reset_on_waypoint", True),
+                     progress=cfg.progress, on_plan=on_plan)
         wall = time.perf_counter() - t0
         geo = env.geodesic(starts.cpu(), goals.cpu())
         summary = summarize(ex, geo, list(cfg.buckets))

@@ -104,3 +104,21 @@ def test_a_stuck_agent_is_replanned_from_where_it_stands():
             assert 8 < int(ex.steps[0]) < 30  # stuck for 8 actions first, then straight to the goal
         else:
             assert Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
+
+
+@pytest.mark.parametrize("reset", [True, False])
+def test_waypoints_are_reached_with_and_without_restarting_the_layers_below(reset):
+    """``reset_on_waypoint=False`` keeps the lower layers' subgoals across waypoints: the oracle
+    still walks a cross-room HAC-RRT plan executed by the top layer to its goal."""
+    from envs.oracle import OracleAgent
+    from planners.evaluation import cross_room_pairs
+
+    env = PointMazeEnv(num_envs=2, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    planner = PLANNERS["rrt"](interp_dist=1.0, interp_retries=2, smooth=True, smooth_layer=-1, smooth_threshold=1.5)
+    planner.setup(PlanningContext(agent, goal_valid=env.is_free))
+    s, g = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 2, 3)
+    ex = execute(planner, agent, with_policy_state(env, HierarchicalPolicy(agent)), s, g, budget=Budget(max_time=None, max_iterations=3000),
+                 rng=torch.Generator().manual_seed(0), max_steps=125, reset_on_waypoint=reset)
+    assert all(p.layer == 2 for p in ex.plans)
+    assert ex.outcome == ["reached", "reached"]
