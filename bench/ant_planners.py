@@ -33,6 +33,9 @@ SETTINGS = {
     # the seed's own settings: layer 0 walks the path, 50 actions a waypoint, no re-planning
     "rrt_paper": ["planner=rrt_paper"],
     "rrt": ["planner=rrt"],
+    # layer 0 walks the tree's nodes without restarting at each one, 27 actions a waypoint
+    "rrt_l0_keep": ["planner=rrt", "execute.reset_on_waypoint=false", "execute.waypoint_steps=27"],
+    "rrt_paper_keep": ["planner=rrt_paper", "execute.reset_on_waypoint=false"],
     "rrt_replan": ["planner=rrt", "planner.tie_tol=0.3", "execute.replan=true"],
     # ours: shortcut the tree's path with layer 1's check; layers 0-1 walk it (H^2 actions a waypoint)
     "rrt_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3"],
@@ -61,6 +64,7 @@ def main() -> None:
     ap.add_argument("--only", nargs="+", default=None, choices=sorted(SETTINGS), help="settings to run (default: all)")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--pair-seed", type=int, default=777)
+    ap.add_argument("--pairs", default="cross_room", choices=["cross_room", "uniform"], help="uniform for the open arena (ant_reacher)")
     ap.add_argument("--json", default=None, help="JSON path (default bench/results/ant_planners.json); merged with what is there")
     ap.add_argument("--out-dir", default="outputs/ant_planners", help="each setting's evaluate run dir goes under here")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides for every setting, e.g. budget.max_time=1.0")
@@ -68,11 +72,11 @@ def main() -> None:
     path = Path(args.json or ROOT / "bench" / "results" / "ant_planners.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     result = json.loads(path.read_text()) if path.exists() else {"settings": {}}
-    result.update({"checkpoint": args.checkpoint, "episodes": args.episodes, "pair_seed": args.pair_seed,
+    result.update({"checkpoint": args.checkpoint, "episodes": args.episodes, "pair_seed": args.pair_seed, "pairs": args.pairs,
                    "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()}})
     reports = []
     for name in args.only or list(SETTINGS):
-        over = [f"checkpoint={args.checkpoint}", f"episodes={args.episodes}", f"pair_seed={args.pair_seed}", "pairs=cross_room",
+        over = [f"checkpoint={args.checkpoint}", f"episodes={args.episodes}", f"pair_seed={args.pair_seed}", f"pairs={args.pairs}",
                 f"label={name}", "progress=false", *SETTINGS[name], *args.overrides]
         with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
             cfg = compose("evaluate", overrides=over)
