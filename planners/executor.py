@@ -125,8 +125,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         replans=torch.zeros(n, dtype=torch.long), status=[p.status.value for p in plans], plans=list(plans),
     )
     states = [s0.cpu()]
-    trajectory = [sp.f_state_to_goal(states[0])]
-    clock = StillClock(trajectory[0].to(dev), radius)
+    clock = StillClock(sp.f_state_to_goal(s0), radius)
     failed = torch.zeros(n, dtype=torch.bool)
     ended = torch.full((n,), max_steps)
     idx = [0] * n
@@ -148,7 +147,6 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         s2 = td.get((keys.NEXT, keys.OBS))
         live = ~done
         states.append(torch.where(live.unsqueeze(-1), s2, states[-1].to(dev)).cpu())
-        trajectory.append(sp.f_state_to_goal(states[-1]))
         out.path_length += torch.where(live, (sp.f_state_to_goal(s2) - sp.f_state_to_goal(s)).norm(dim=-1), 0.0).cpu()
         term = td.get((keys.NEXT, keys.TERMINATED)).reshape(n) & live
         out.success |= term.cpu()
@@ -188,7 +186,8 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         spent = torch.where(advance, 0, spent)
         need = advance
         td = step_mdp(td)
-    out.trajectory, out.states = torch.stack(trajectory), torch.stack(states)
+    out.states = torch.stack(states)
+    out.trajectory = sp.f_state_to_goal(out.states)
     out.failed, out.ended, out.solve_time = failed, ended, torch.tensor(solve_times)
     out.outcome = classify(out.success, failed, out.trajectory, ended, window, radius)
     return out
