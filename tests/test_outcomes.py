@@ -106,19 +106,34 @@ def test_a_stuck_agent_is_replanned_from_where_it_stands():
             assert Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
 
 
-@pytest.mark.parametrize("reset", [True, False])
-def test_waypoints_are_reached_with_and_without_restarting_the_layers_below(reset):
-    """``reset_on_waypoint=False`` keeps the lower layers' subgoals across waypoints: the oracle
-    still walks a cross-room HAC-RRT plan executed by the top layer to its goal."""
+def test_waypoints_restart_the_hierarchy_only_when_told(monkeypatch):
+    """``reset_on_waypoint=True`` restarts the executing layers at every new waypoint; False only at
+    the episode's start (and re-plans). Both walk the oracle through two waypoints to the goal."""
     from envs.oracle import OracleAgent
-    from planners.evaluation import cross_room_pairs
 
-    env = PointMazeEnv(num_envs=2, seed=0)
+    env = PointMazeEnv(num_envs=1, seed=0)
     agent = OracleAgent(env, 3, 5, buffer_states=0)
-    planner = PLANNERS["rrt"](interp_dist=1.0, interp_retries=2, smooth=True, smooth_layer=-1, smooth_threshold=1.5)
-    planner.setup(PlanningContext(agent, goal_valid=env.is_free))
-    s, g = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 2, 3)
-    ex = execute(planner, agent, with_policy_state(env, HierarchicalPolicy(agent)), s, g, budget=Budget(max_time=None, max_iterations=3000),
-                 rng=torch.Generator().manual_seed(0), max_steps=125, reset_on_waypoint=reset)
-    assert all(p.layer == 2 for p in ex.plans)
-    assert ex.outcome == ["reached", "reached"]
+
+    class Corners(PLANNERS["vanilla"]):
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            plan.waypoints = torch.cat([torch.tensor([[3.5, 1.5], [3.5, 3.5]]), plan.waypoints])
+            return plan  # executed by the top layer, as vanilla's
+
+    restarts = []
+    forward = HierarchicalPolicy.forward
+
+    def counting(self, td):
+        restarts.append(int(td.get("is_init").sum()))
+        return forward(self, td)
+
+    monkeypatch.setattr(HierarchicalPolicy, "forward", counting)
+    counts = {}
+    for reset in (True, False):
+        restarts.clear()
+        ex = execute(Corners().setup(PlanningContext(agent)), agent, with_policy_state(env, HierarchicalPolicy(agent)),
+                     torch.tensor([[1.5, 1.5]]), torch.tensor([[1.5, 3.5]]), budget=Budget(max_time=1.0),
+                     rng=torch.Generator(), max_steps=125, reset_on_waypoint=reset)
+        assert ex.outcome == ["reached"] and int(ex.replans[0]) == 0
+        counts[reset] = sum(restarts)
+    assert counts == {True: 3, False: 1}  # the start, then each of the two waypoints passed
