@@ -28,6 +28,12 @@ from hac.training import Trainer, TrainResult
 
 
 def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
+    return build_trainer(cfg, out_dir).run()
+
+
+def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
+    """The trainer of ``cfg``, with ``train.resume``'s checkpoint loaded (nothing has run yet; its
+    tracker run and evaluator process are open: ``run()`` closes them)."""
     validate(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -81,4 +87,4 @@ def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
             evaluator.close()
         tracker.close("FAILED")
         raise
-    return trainer.run()
+    return trainer

@@ -71,6 +71,7 @@ class Trainer:
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
         self._next_eval, self._next_ckpt = 0, checkpoint_every
+        self._resume_rng: dict[str, torch.Tensor] | None = None
 
     # -- checkpoints ------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
@@ -99,8 +100,12 @@ class Trainer:
         self._next_eval, self._next_ckpt = c["next_eval"], c["next_ckpt"]
         self.curve = [CurvePoint(*p) for p in state["curve"]]
         set_rng_state(self.generators, state["rng"])
+        self._resume_rng = state["rng"]  # again once the collector is built (building it draws)
         for la, buf in zip(self.agent.layers, state.get("buffers", [])):
-            la.buffer.load_state_dict(buf)
+            la.buffer.load_state_dict(buf)  # this gives the buffer a new generator, from its saved state:
+            if la.generator is not None and buf.get("_rng") is not None:  # sample from ours again (the one
+                la.generator.set_state(buf["_rng"][0])                      # the checkpoint's rng holds)
+                la.buffer.set_rng(generator=la.generator)
 
     def _checkpoint(self, name: str) -> Path:
         path = save_checkpoint(self.state(), self.out_dir / "checkpoints" / f"{name}.pt")
@@ -186,6 +191,9 @@ class Trainer:
         try:
             t_start = time.perf_counter()
             collector = self.make_collector(self.env_steps)
+            if self._resume_rng is not None:  # the collector's first reset draws from the env's and policy's
+                set_rng_state(self.generators, self._resume_rng)  # streams: as they were at the checkpoint
+                self._resume_rng = None
             remote = isinstance(collector, MultiCollector)  # its worker acts with a copy of the weights
             self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
             t_eval = time.perf_counter()

@@ -75,18 +75,6 @@ def test_resume_round_trip(conf_dir, tmp_path):
     assert resumed["curve"][: len(state["curve"])] == state["curve"]
 
 
-def test_resume_restores_identical_training(conf_dir, tmp_path):
-    """Two resumes from the same checkpoint produce identical weights: all randomness is restored."""
-    first = train_from_config(_cfg(conf_dir), tmp_path / "a")
-    outs = []
-    for name in ("b", "c"):
-        res = train_from_config(_cfg(conf_dir, [f"train.resume={first.last_checkpoint}", "train.total_steps=1500"]),
-                                tmp_path / name)
-        outs.append(load_checkpoint(res.last_checkpoint)["agent"])
-    for k in outs[0]:
-        assert torch.equal(outs[0][k], outs[1][k]), k
-
-
 def test_bad_resume_value(conf_dir, tmp_path):
     with pytest.raises(FileNotFoundError, match="no such checkpoint"):
         train_from_config(_cfg(conf_dir, ["train.resume=/no/such/file.pt"]), tmp_path)

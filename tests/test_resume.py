@@ -1,0 +1,92 @@
+"""Resume guarantees (README, "Checkpoints and resume"):
+
+- sync collector + inline evaluator + ``train.save_buffers=true``: a run stopped and resumed ends
+  bit-identical to the run that was never stopped (weights, optimiser state, RNG, buffers, curve);
+- every path (the async defaults too): what a checkpoint holds is restored exactly at resume.
+"""
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDictBase
+
+from hac.checkpoint import load_checkpoint
+from hac.experiment import build_trainer, train_from_config
+
+POINT = ["debug=ci", "layers=2", "train.num_envs=4", "train.learning_starts=200", "train.eval_every=500",
+         "train.checkpoint_every=500", "train.eval_episodes=4", "agent.batch_size=32"]
+ANT = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50", "train.steps_per_batch=50",
+       "train.learning_starts=100", "train.eval_every=200", "train.eval_episodes=2", "train.checkpoint_every=200",
+       "agent.batch_size=32"]
+CASES = {"four_rooms": (POINT, 1000, 1300), "ant": (ANT, 200, 400)}
+
+
+def _cfg(conf_dir, base, extra=()):
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        return compose("train", overrides=[*base, *extra])
+
+
+def assert_same(a, b, where="state"):
+    """Exact equality of nested checkpoint contents (tensors bit for bit)."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape, where
+        assert torch.equal(a, b), where
+    elif isinstance(a, TensorDictBase):
+        assert set(a.keys(True, True)) == set(b.keys(True, True)), where
+        for k in a.keys(True, True):
+            assert_same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, dict):
+        assert set(a) == set(b), f"{where}: keys {set(a) ^ set(b)}"
+        for k in a:
+            assert_same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def filled(buffers: list[dict]) -> list[dict]:
+    """Replay buffer states with only their filled rows (the rest of a storage is uninitialised memory)."""
+    out = []
+    for buf in buffers:
+        st = buf["_storage"]
+        rows = {k: v[: st["_len"]] for k, v in st["_storage"].items()}
+        out.append({**buf, "_storage": {**st, "_storage": rows}})
+    return out
+
+
+@pytest.mark.parametrize("env", CASES)
+def test_a_resumed_run_ends_identical_to_the_uninterrupted_run(conf_dir, tmp_path, env):
+    base, stop, end = CASES[env]
+    base = [*base, "train.save_buffers=true"]
+    full = train_from_config(_cfg(conf_dir, base, [f"train.total_steps={end}"]), tmp_path / "full")
+    part = train_from_config(_cfg(conf_dir, base, [f"train.total_steps={stop}"]), tmp_path / "part")
+    assert stop <= part.env_steps < full.env_steps  # really stopped part-way
+    res = train_from_config(_cfg(conf_dir, base, [f"train.total_steps={end}", f"train.resume={part.last_checkpoint}"]),
+                            tmp_path / "resumed")
+    a, b = load_checkpoint(full.last_checkpoint), load_checkpoint(res.last_checkpoint)
+    a["buffers"], b["buffers"] = filled(a["buffers"]), filled(b["buffers"])
+    for key in ("agent", "optim", "rng", "buffers"):
+        assert_same(a[key], b[key], key)
+    assert a["counters"]["env_steps"] == b["counters"]["env_steps"]
+    assert a["counters"]["best_success"] == b["counters"]["best_success"]
+    assert [(p[0], p[2]) for p in a["curve"]] == [(p[0], p[2]) for p in b["curve"]]  # steps, success (not wall time)
+    assert len(a["curve"]) >= 3
+
+
+def test_async_resume_restores_everything_saved(conf_dir, tmp_path):
+    """The async defaults promise no determinism, but a resume must start from exactly what was saved."""
+    base = [*POINT, "train.collector=async", "train.evaluator=async", "train.save_buffers=true"]
+    first = train_from_config(_cfg(conf_dir, base, ["train.total_steps=1000"]), tmp_path / "a")
+    saved = load_checkpoint(first.last_checkpoint)
+    trainer = build_trainer(_cfg(conf_dir, base, [f"train.resume={first.last_checkpoint}"]), tmp_path / "b")
+    try:
+        now = trainer.state()
+    finally:
+        trainer.evaluator.close()
+    saved["buffers"], now["buffers"] = filled(saved["buffers"]), filled(now["buffers"])
+    for key in ("agent", "optim", "counters", "curve", "rng", "buffers"):
+        assert_same(saved[key], now[key], key)
+    assert trainer.agent.layers[0].buffer._rng is trainer.agent.layers[0].generator  # sampling uses the restored stream
