@@ -101,3 +101,17 @@ def test_gymnasium_env():
     assert set(obs) == {keys.OBS, keys.ACHIEVED_GOAL, keys.DESIRED_GOAL}
     obs2, r, term, trunc, info = env.step(env.action_space.sample())
     assert r in (-1.0, 0.0) and env.observation_space.contains(obs2)
+
+
+@pytest.mark.parametrize("start, action, end", [
+    ((0.5, 4.5), (0.0, 20.0), (0.5, 5.0)),    # clamped to (0, 1): stops at wall column 5, does not jump it
+    ((0.5, 6.5), (0.0, -20.0), (0.5, 6.0)),   # the same from the other side
+    ((2.5, 0.5), (20.0, 20.0), (3.5, 1.5)),   # clamped to one cell along each axis
+    ((2.5, 2.5), (-0.4, 0.7), (2.1, 3.2)),    # inside the bounds: moves as given
+])
+def test_actions_are_clamped_to_the_action_box_before_moving(start, action, end):
+    env = PointMazeEnv(num_envs=1, seed=0)
+    env.queue_reset(torch.tensor([start]), torch.tensor([[9.5, 9.5]]))
+    td = env.reset().set(keys.ACTION, torch.tensor([action]))
+    new = env.step(td)["next"][keys.OBS]
+    assert new[0].tolist() == pytest.approx(end, abs=1e-4) and bool(is_free(env.walls, new).all())

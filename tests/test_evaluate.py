@@ -82,7 +82,11 @@ def test_trained_checkpoint_evaluates(conf_dir, tmp_path):
                    *(SMALL[name] if name == "prm" else []))
         r = evaluate_from_config(cfg, tmp_path / name)
         assert r["agent"] == ckpt and r["layers"] == 2 and r["env"] == "point_maze"
-        assert 0.0 <= r["summary"]["success_rate"] <= 1.0
+        ep, summ = r["episodes"], r["summary"]
+        assert summ["episodes"] == len(ep["success"]) == cfg.episodes
+        assert summ["success_rate"] == sum(ep["success"]) / len(ep["success"])
+        assert sum(summ["outcomes"].values()) == cfg.episodes
+        assert summ["outcomes"]["reached"] == sum(ep["success"])  # every success is a "reached" outcome
 
 
 def test_bad_evaluation_configs_say_what_to_change(conf_dir, tmp_path):

@@ -67,3 +67,20 @@ def test_sample_free_is_uniform_over_free_cells_and_seeded():
     free = free_cells(walls)
     per_cell = counts[free[:, 0], free[:, 1]].float()
     assert per_cell.min() > 0.6 * per_cell.mean() and per_cell.max() < 1.4 * per_cell.mean()
+
+
+# FOUR_ROOMS: row 5 is wall at columns 0, 2-5; column 5 is wall at rows 0-1, 3-8, 10
+@pytest.mark.parametrize("pos, delta, end, free_axes", [
+    ((2.5, 2.5), (0.3, 0.3), (2.8, 2.8), (0, 1)),  # open space: both axes move the whole way
+    ((0.5, 4.5), (0.3, 1.0), (0.8, 5.0), (0,)),    # the column move is blocked: slides along rows
+    ((4.5, 3.5), (1.0, 0.3), (5.0, 3.8), (1,)),    # the row move is blocked: slides along columns
+    ((4.5, 4.5), (1.0, 1.0), (5.0, 5.0), ()),      # both blocked (a corner): stops at both walls
+])
+def test_move_slides_along_walls_at_every_substep(pos, delta, end, free_axes):
+    walls = parse_maze(FOUR_ROOMS)
+    new, trace = move(walls, torch.tensor([pos]), torch.tensor([delta]), 10, trace=True)
+    assert new[0].tolist() == pytest.approx(end, abs=1e-4) and bool(is_free(walls, new).all())
+    pts = torch.cat([torch.tensor([pos]).unsqueeze(0), trace])[:, 0]  # (21, 2): start, then each axis move
+    for axis in free_axes:  # a free axis advances by delta / 10 at each of its substeps
+        moved = pts[1 + axis :: 2, axis] - pts[axis:-1:2, axis]
+        assert moved.tolist() == pytest.approx([delta[axis] / 10] * 10, abs=1e-5)

@@ -124,14 +124,25 @@ def test_same_seed_same_plan():
     assert torch.equal(a.waypoints, b.waypoints)
 
 
-def test_budgets_are_respected():
+def test_budgets_are_respected(monkeypatch):
     starts, goals = _pairs(1, 1)
     rrt = _planner("rrt", 1, goal_bias=0.0, random_goal_prob=1.0)  # wanders: never done by luck in 7 steps
     plan = rrt.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=7), rng=torch.Generator())
     assert plan.stats.iterations == 7
     assert plan.status is not Status.EXACT
+    import planners.base
+
+    class Clock:  # a clock that moves 10 ms each time it is read: the budget ends after 5 readings
+        now = 0.0
+
+        @classmethod
+        def perf_counter(cls):
+            cls.now += 0.01
+            return cls.now
+
+    monkeypatch.setattr(planners.base, "time", Clock)
     plan = rrt.solve(starts[0], goals[0], budget=Budget(max_time=0.05), rng=torch.Generator())
-    assert plan.stats.wall_time < 5.0  # stopped by the clock, not by luck (it would wander forever)
+    assert 1 <= plan.stats.iterations <= 5 and plan.status is not Status.EXACT  # stopped by the clock
     with pytest.raises(ValueError, match="max_time or max_iterations"):
         Budget(max_time=None, max_iterations=None)
 

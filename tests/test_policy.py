@@ -67,3 +67,14 @@ def test_exploration_changes_actions_and_keeps_bounds():
     assert bool(((a1 >= box.low) & (a1 <= box.high)).all())
     a0 = ro[keys.ACTION]
     assert bool((a0.abs() <= 1).all()) and not bool(ro[keys.layer_key("test", 1)].any())
+    # against what the scripted actors would have done from the same states and goals
+    greedy1 = agent.layers[1].actor(ro[keys.OBS], ro[keys.layer_key("goal", 1)])
+    new1 = ro[keys.layer_key("new", 1)]
+    differs = ~torch.isclose(a1[new1], greedy1[new1]).all(-1)
+    assert float(differs.float().mean()) > 0.5  # every exploring action is noisy or random
+    greedy0 = agent.layers[0].actor(ro[keys.OBS], ro[keys.layer_key("goal", 0)])
+    assert float((~torch.isclose(a0, greedy0).all(-1)).float().mean()) > 0.5
+    policy.explore = False  # the test-time policy acts greedily: the same rollout without exploring
+    ro = tenv.rollout(9, policy)[0]
+    greedy0 = agent.layers[0].actor(ro[keys.OBS], ro[keys.layer_key("goal", 0)])
+    assert torch.allclose(ro[keys.ACTION], greedy0)

@@ -146,3 +146,12 @@ def test_a_failure_is_terminal_with_penalty_minus_H_at_every_layer(agent):
     assert her[keys.T_REWARD].tolist() == [-1.0, -2.0] and her[keys.T_DONE].tolist() == [False, True]
     # without the key nothing changes
     assert layer_actions(frames(), 1).failed.tolist() == [False, False]
+
+
+def test_a_tested_subgoal_that_was_reached_is_not_penalised(agent):
+    """v0 is reached at s2 with layer 0's last attempt: tested, all H attempts used, but hit."""
+    f = frames()
+    f[keys.layer_key("test", 1)][0] = torch.tensor([True, True, True, True])  # both subgoals tested
+    tr = subgoal_test_transitions(layer_actions(f, 1), 1, agent)
+    assert tr.shape == (1,) and torch.equal(tr[keys.T_ACTION][0], V1)  # only the missed v1, never v0
+    assert torch.equal(tr[keys.T_STATE][0], S[2])
