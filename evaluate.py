@@ -5,6 +5,8 @@
     python evaluate.py agent=oracle planner=prm
 """
 
+import sys
+
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
@@ -13,9 +15,14 @@ from omegaconf import DictConfig
 @hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     from analysis.sweep_tracking import run_job
-    from planners.experiment import evaluate_from_config
+    from hac.config import validate_evaluation
 
-    report = run_job(evaluate_from_config, cfg, HydraConfig.get().runtime.output_dir)
+    def evaluate(cfg, out_dir):
+        from planners.experiment import evaluate_from_config  # the heavy imports, once the config checks out
+
+        return evaluate_from_config(cfg, out_dir)
+
+    report = run_job(evaluate, cfg, HydraConfig.get().runtime.output_dir, check=validate_evaluation)
     if report is None:  # a failed job of a multirun (its run is marked FAILED; the sweep goes on)
         return float("nan")
     s = report["summary"]
@@ -26,3 +33,6 @@ def main(cfg: DictConfig) -> float:
 
 if __name__ == "__main__":
     main()
+    from analysis import sweep_tracking
+
+    sys.exit(1 if sweep_tracking.FAILED_JOBS else 0)

@@ -119,8 +119,15 @@ def main() -> None:
     ap.add_argument("--mlflow", action="store_true", help="also log both as artifacts of a 'comparison' MLflow run")
     ap.add_argument("--tracking-uri", default=None)
     args = ap.parse_args()
+    missing = [p for p in args.paths if not Path(p).exists()]
+    if missing:
+        ap.error(f"no such file or folder: {', '.join(missing)} (give sweep dirs or evaluation.json files)")
     first = Path(args.paths[0])
-    md, png = compare(args.paths, args.out or (first if first.is_dir() else first.parent), args.tracking_uri, args.mlflow)
+    try:
+        md, png = compare(args.paths, args.out or (first if first.is_dir() else first.parent), args.tracking_uri, args.mlflow)
+    except (FileNotFoundError, json.JSONDecodeError, KeyError) as e:
+        ap.error(f"cannot compare {', '.join(args.paths)}: {type(e).__name__}: {e} (give evaluate.py's evaluation.json files "
+                 "or the folders that hold them)")
     print(md.read_text())
     print(f"wrote {md} and {png}")
 

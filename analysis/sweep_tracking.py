@@ -11,6 +11,7 @@ sweep summary (``analysis.sweep``) and is closed, FAILED if any job failed.
 from __future__ import annotations
 
 import os
+import sys
 import traceback
 from pathlib import Path
 
@@ -40,20 +41,63 @@ def job_sweep_info() -> dict | None:
             "swept": swept, "num": hc.job.num}
 
 
-def run_job(fn, cfg, out_dir):
-    """Run one job. In a multirun a failure is logged (the job's run is already marked FAILED by
-    its tracker) and the sweep goes on; outside a multirun it raises as usual."""
+FAILED_FILE = "FAILED.txt"
+FAILED_JOBS = 0  # failed jobs of the last multirun in this process (the entry points exit non-zero then)
+
+
+def run_job(fn, cfg, out_dir, check=None):
+    """Run one job: ``check(cfg)`` (quick, before the heavy imports), then ``fn(cfg, out_dir)``.
+
+    Outside a multirun, a user error (``hac.errors.ConfigError``) prints its message alone and
+    exits with status 2, and a stopped training (Ctrl-C, SIGTERM) prints what it saved and how to
+    resume and exits 130 / 143. In a multirun a failure is recorded (the job's MLflow run FAILED,
+    created if the job failed before it had one, and ``FAILED.txt`` in its folder) and the sweep
+    goes on; the sweep then ends FAILED and the entry point exits 1.
+    """
+    from hac.errors import ConfigError
+
     info = job_sweep_info()
     if info is None:
-        return fn(cfg, out_dir)
+        try:
+            if check is not None:
+                check(cfg)
+            return fn(cfg, out_dir)
+        except ConfigError as e:
+            print(f"error: {e}", file=sys.stderr, flush=True)
+            sys.exit(2)
+        except KeyboardInterrupt as e:
+            if getattr(e, "exit_code", None) is None:
+                raise
+            print(e, file=sys.stderr, flush=True)
+            sys.exit(e.exit_code)
     try:
+        if check is not None:
+            check(cfg)
         return fn(cfg, out_dir)
-    except Exception:  # noqa: BLE001 - one bad job must not stop the sweep
-        msg = traceback.format_exc()
+    except Exception as e:  # noqa: BLE001 - one bad job must not stop the sweep
+        msg = f"error: {e}" if isinstance(e, ConfigError) else traceback.format_exc()
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(out_dir) / "FAILED.txt").write_text(msg)
+        (Path(out_dir) / FAILED_FILE).write_text(msg)
+        _failed_run(cfg, info, msg)
         print(f"job {info['name']} failed; the sweep goes on:\n{msg}", flush=True)
         return None
+
+
+def _failed_run(cfg, info: dict, msg: str) -> None:
+    """Make sure the sweep's parent has a FAILED child run for this job (a job that failed before
+    its tracker started, e.g. on a bad config value, has none yet)."""
+    if cfg.logger.get("backend") != "mlflow" or not info["parent_run_id"]:
+        return
+    from analysis.tracking import MlflowTracker, default_tracking_uri, open_store
+
+    client = open_store(cfg.logger.get("tracking_uri") or default_tracking_uri())
+    parent = client.get_run(info["parent_run_id"])
+    mine = client.search_runs([parent.info.experiment_id],
+                              f"tags.mlflow.parentRunId = '{info['parent_run_id']}' and attributes.run_name = '{info['name']}'")
+    if any(r.info.status == "FAILED" for r in mine):
+        return
+    kw = tracker_kwargs(os.environ.get(PARENT_EXPERIMENT_ENV, "sweep"), None, {}, {"error": msg[-4000:]})
+    MlflowTracker(tracking_uri=cfg.logger.get("tracking_uri"), **kw).close("FAILED")
 
 
 class SweepCallback(Callback):
@@ -80,6 +124,10 @@ class SweepCallback(Callback):
         (sweep_dir / PARENT_FILE).write_text(tracker.run_id)
 
     def on_multirun_end(self, config, **kwargs) -> None:
+        global FAILED_JOBS
+        FAILED_JOBS = len(list(Path(config.hydra.sweep.dir).glob(f"*/{FAILED_FILE}")))
+        if FAILED_JOBS:
+            print(f"{FAILED_JOBS} job(s) failed: see FAILED.txt in their folders", file=sys.stderr, flush=True)
         if self.parent is None:
             return
         status = "FINISHED"
@@ -89,13 +137,14 @@ class SweepCallback(Callback):
 
                 summary = summarize_sweep(self.parent.run_id, Path(config.hydra.sweep.dir), self.parent.uri, parent=self.parent)
                 print(summary["table"])
-                if summary["failed"]:
+                if summary["failed"] or FAILED_JOBS:
                     status = "FAILED"
-                    print(f"{summary['failed']} job(s) failed: see their runs (status FAILED) and FAILED.txt in their folders")
         except BaseException:
             status = "FAILED"
             raise
         finally:
+            if FAILED_JOBS:
+                status = "FAILED"
             os.environ.pop(PARENT_ENV, None)
             os.environ.pop(PARENT_EXPERIMENT_ENV, None)
             self.parent.close(status)

@@ -36,6 +36,7 @@ class NullTracker:
     run_id: str | None = None
 
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None: ...
+    def restore_metric(self, key: str, points: list[tuple[int, float]]) -> int: return 0
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None: ...
     def flush(self) -> None: ...
     def close(self, status: str = "FINISHED") -> None: ...
@@ -49,17 +50,20 @@ class MlflowTracker:
                  run_name: str | None = None, resume_run_id: str | None = None, flush_every: int = 200,
                  tags: Mapping[str, str] | None = None, parent_run_id: str | None = None):
         import mlflow
-        from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or default_tracking_uri()
-        self.client = MlflowClient(self.uri)
+        self.client = open_store(self.uri)
+        owner = process_tags()
         if resume_run_id is not None:
             self.run_id = resume_run_id
             self.client.update_run(resume_run_id, status="RUNNING")
+            for k, v in owner.items():
+                self.client.set_tag(resume_run_id, k, v)
+            exp_id = self.client.get_run(resume_run_id).info.experiment_id
         else:
             exp = self.client.get_experiment_by_name(experiment)
             exp_id = exp.experiment_id if exp is not None else self.client.create_experiment(experiment)
-            tags = {k: str(v)[:5000] for k, v in (tags or {}).items()}
+            tags = {**{k: str(v)[:5000] for k, v in (tags or {}).items()}, **owner}
             if parent_run_id is not None:
                 tags["mlflow.parentRunId"] = parent_run_id
             run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
@@ -70,6 +74,17 @@ class MlflowTracker:
         self._pending: list = []
         self._metric_cls = mlflow.entities.Metric
         self.flush_every = flush_every
+        self.closed_dead = close_dead_runs(self.client, exp_id, keep=self.run_id)
+
+    def restore_metric(self, key: str, points: list[tuple[int, float]]) -> int:
+        """Log the ``(step, value)`` points of ``key`` that the store lacks (a resumed run's history
+        from its checkpoint, when the process that logged them died first); returns how many."""
+        have = {m.step for m in self.client.get_metric_history(self.run_id, key)}
+        now = int(time.time() * 1000)
+        missing = [self._metric_cls(key, float(v), now, int(step)) for step, v in points if int(step) not in have]
+        for i in range(0, len(missing), 1000):
+            self.client.log_batch(self.run_id, metrics=missing[i : i + 1000])
+        return len(missing)
 
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
         now = int(time.time() * 1000)
@@ -93,16 +108,100 @@ class MlflowTracker:
         self.client.set_terminated(self.run_id, status=status)
 
 
+PID_TAG, HOST_TAG, START_TAG = "hac.pid", "hac.host", "hac.pid_start"
+
+
+def _process_start(pid: int) -> str:
+    """When process ``pid`` started (clock ticks since boot, from /proc), or "" where unknown: a pid
+    reused by a later process has another start time."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return ""
+
+
+def process_tags() -> dict[str, str]:
+    """Tags naming the process that owns a run (to tell later whether it is still alive)."""
+    import os
+    import socket
+
+    return {PID_TAG: str(os.getpid()), HOST_TAG: socket.gethostname(), START_TAG: _process_start(os.getpid())}
+
+
+def owner_alive(tags: Mapping[str, str]) -> bool | None:
+    """Whether the process that owns a run (by its tags) still runs; None: not known here (another
+    host, or a run logged without the tags)."""
+    import os
+    import socket
+
+    if tags.get(HOST_TAG) != socket.gethostname() or not tags.get(PID_TAG, "").isdigit():
+        return None
+    pid = int(tags[PID_TAG])
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    start = tags.get(START_TAG, "")
+    return not start or _process_start(pid) in ("", start)
+
+
+def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list[str]:
+    """Mark KILLED the RUNNING runs of an experiment whose process died without closing them (a
+    ``kill -9``, an out-of-memory kill), on this host; returns their ids."""
+    closed = []
+    for run in client.search_runs([experiment_id], "attributes.status = 'RUNNING'", max_results=1000):
+        if run.info.run_id == keep or owner_alive(run.data.tags) is not False:
+            continue
+        client.set_tag(run.info.run_id, "hac.ended", f"its process (pid {run.data.tags[PID_TAG]}) died without closing it")
+        client.set_terminated(run.info.run_id, status="KILLED")
+        closed.append(run.info.run_id)
+    return closed
+
+
+def open_store(uri: str):
+    """An ``MlflowClient`` on ``uri`` with its store ready. A new SQLite store is created under a file
+    lock (two runs starting at once on a new ``mlflow.db`` otherwise race in its schema migration);
+    a file that is not an MLflow database gets a clear error."""
+    from mlflow.tracking import MlflowClient
+
+    from hac.errors import ConfigError
+
+    client = MlflowClient(uri)
+    path = Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+    try:
+        if path is None:
+            client.search_experiments(max_results=1)
+            return client
+        import fcntl
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path.with_name(path.name + ".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                client.search_experiments(max_results=1)  # creates / migrates the schema, one process at a time
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    except Exception as e:  # noqa: BLE001 - sqlalchemy / mlflow raise many kinds
+        where = path if path is not None else uri
+        raise ConfigError(f"the MLflow store {where} cannot be opened ({type(e).__name__}: {str(e).splitlines()[0][:200]}): "
+                          "move the file away, or give another logger.tracking_uri=..., or logger=none") from None
+    return client
+
+
 def download_run_checkpoint(run_id: str, dst: str | Path, tracking_uri: str | None = None,
                             name: str = "checkpoints/last.pt", option: str = "train.resume") -> Path:
     """Fetch a run's checkpoint artifact (for ``train.resume=<run id>``, ``checkpoint=<run id>``)."""
-    from mlflow.tracking import MlflowClient
 
-    client = MlflowClient(tracking_uri or default_tracking_uri())
+    from hac.errors import ConfigError
+
+    client = open_store(tracking_uri or default_tracking_uri())
     try:
         client.get_run(run_id)
-    except Exception as e:  # noqa: BLE001 - mlflow raises its own exception types
-        raise ValueError(f"{option}={run_id!r} is neither a checkpoint file nor a run in {client.tracking_uri}") from e
+    except Exception:  # noqa: BLE001 - mlflow raises its own exception types
+        raise ConfigError(f"{option}={run_id!r} is neither a checkpoint file nor a run in {client.tracking_uri}: "
+                          "give a path to a .pt file or the id of a training run") from None
     return Path(client.download_artifacts(run_id, name, str(dst)))
 
 
@@ -113,14 +212,18 @@ def resolve_checkpoint(ref: str, dst_dir: str | Path, tracking_uri: str | None =
     if Path(ref).is_file():
         return Path(ref)
     if any(sep in ref for sep in ("/", "\\")) or ref.endswith(".pt"):
-        raise FileNotFoundError(f"{option}={ref!r}: no such checkpoint file")
+        from hac.errors import MissingFileError
+
+        raise MissingFileError(f"{option}={ref!r}: no such checkpoint file")
     import tempfile
+
+    from hac.errors import ConfigError
 
     dst = tempfile.mkdtemp(dir=dst_dir)
     for name in names[:-1]:
         try:
             return download_run_checkpoint(ref, dst, tracking_uri, name=name, option=option)
-        except ValueError:  # not a run at all
+        except ConfigError:  # not a run at all
             raise
         except Exception:  # noqa: BLE001 - the run lacks this artifact: try the next
             continue

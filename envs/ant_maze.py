@@ -28,6 +28,7 @@ from torchrl.envs import EnvBase
 
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import is_free, parse_maze, room_labels, room_of
+from envs.registry import PAIRS
 from envs.spaces import AntSpaces, Box, reached
 from hac import keys
 
@@ -48,7 +49,6 @@ ANT_FOUR_ROOMS: tuple[str, ...] = (
 # The ant reacher: an open 16 m x 16 m arena.
 ANT_OPEN: tuple[str, ...] = ("111111", "100001", "100001", "100001", "100001", "111111")
 ANT_MAZES: dict[str, tuple[str, ...]] = {"four_rooms": ANT_FOUR_ROOMS, "open": ANT_OPEN}
-PAIRS = ("rooms", "uniform")
 
 
 def build_model(rows: Sequence[str], cell: float = CELL) -> mujoco.MjModel:

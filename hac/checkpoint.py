@@ -13,6 +13,8 @@ from typing import Any
 
 import torch
 
+from hac.errors import ConfigError, MissingFileError
+
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -58,10 +60,20 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """A checkpoint's state; a missing, truncated or foreign file gets an error naming it."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}: give a checkpoint file or an MLflow run id to train.resume")
-    return torch.load(path, map_location=map_location, weights_only=False)
+        raise MissingFileError(f"no checkpoint at {path}: give a checkpoint file or an MLflow run id to train.resume")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - pickle, zip and torch errors for a file that is no checkpoint
+        first = (str(e).splitlines() or [""])[0][:160]
+        raise ConfigError(f"{path} is not a readable checkpoint ({type(e).__name__}: {first}); it may be truncated "
+                          "(a copy cut short) or another kind of file: give a .pt file this project wrote") from None
+    if not isinstance(state, dict) or not {"agent", "config"} <= set(state):
+        raise ConfigError(f"{path} is a torch file but not a checkpoint of this project (no 'agent' and 'config'): "
+                          "give a last.pt / best.pt that train.py wrote")
+    return state
 
 
 def rng_state(generators: dict[str, torch.Generator]) -> dict[str, torch.Tensor]:

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import torch
 from omegaconf import DictConfig, ListConfig
 
-from envs.ant_maze import PAIRS
-from envs.registry import ENVS, KIND
-from hac.transitions import STRATEGIES
+from envs.registry import ENVS, KIND, PAIRS
+from hac.errors import ConfigError
 
 ALGOS = ("ddpg", "td3")
+STRATEGIES = ("future", "final", "final_future")  # hindsight goals (``hac.transitions.HindsightGoals``)
 
-
-class ConfigError(ValueError):
-    """A config value that cannot work; the message says which and what to give instead."""
+__all__ = ["ALGOS", "STRATEGIES", "ConfigError", "validate"]
 
 
 def _require(ok: bool, msg: str) -> None:
@@ -25,17 +22,58 @@ def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def validate(cfg: DictConfig) -> None:
-    _require(_is_int(cfg.layers) and cfg.layers >= 1, f"layers must be an integer >= 1, got {cfg.layers!r}")
-    _require(_is_int(cfg.seed), f"seed must be an integer, got {cfg.seed!r}")
+def _cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def _check_device(cfg: DictConfig) -> None:
     _require(_is_int(cfg.num_threads) and cfg.num_threads >= 1, f"num_threads must be >= 1, got {cfg.num_threads!r}")
     dev = str(cfg.device)
     _require(dev.split(":")[0] in ("cpu", "cuda"), f"device must be cpu or cuda[:N], got {dev!r}")
-    _require(not dev.startswith("cuda") or torch.cuda.is_available(),
-             f"device={dev} but CUDA is not available here: use device=cpu")
+    _require(not dev.startswith("cuda") or _cuda_available(), f"device={dev} but CUDA is not available here: use device=cpu")
 
-    e = cfg.env
-    _require(e.name in ENVS, f"unknown env {e.name!r}: pick one of {sorted(ENVS)} (env=<name>)")
+
+def check_map(rows) -> None:
+    """A maze map: equally long rows of quoted strings of '0' / '.' (free) and '1' / '#' (wall), whose
+    free cells are all connected (else pairs across the parts could never be reached)."""
+    rows = list(rows) if isinstance(rows, (list, tuple, ListConfig)) else None
+    _require(rows is not None and len(rows) >= 1, "env.map must be a list of rows, e.g. [\"0010\", \"0000\"]")
+    for r, row in enumerate(rows):
+        _require(isinstance(row, str), f"env.map row {r} is {row!r}, not a string: quote every row (\"0101\"; unquoted, "
+                                       "YAML / Hydra read 0101 as a number)")
+        _require(len(row) == len(rows[0]), f"env.map row {r} has {len(row)} cells, row 0 has {len(rows[0])}: make all rows equally long")
+        bad = sorted(set(row) - set("01#."))
+        _require(not bad, f"env.map row {r} has characters {bad}: use '0' or '.' (free), '1' or '#' (wall)")
+    free = {(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch in "0."}
+    _require(bool(free), "env.map has no free cell")
+    seen, todo = set(), [min(free)]
+    while todo:
+        cell = todo.pop()
+        if cell in seen:
+            continue
+        seen.add(cell)
+        r, c = cell
+        todo += [n for n in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)) if n in free and n not in seen]
+    cut = sorted(free - seen)
+    if cut:
+        raise ConfigError(f"env.map's free space is not connected: cell (row, col) {cut[0]} cannot be reached from "
+                          f"{min(free)} ({len(cut)} of {len(free)} free cells are cut off): open a door or fill the cut-off part with '1'")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Checks on a composed ``conf/train.yaml`` config (quick: no heavy imports)."""
+    _require(_is_int(cfg.layers) and cfg.layers >= 1, f"layers must be an integer >= 1, got {cfg.layers!r}")
+    _require(_is_int(cfg.seed), f"seed must be an integer, got {cfg.seed!r}")
+    _check_device(cfg)
+    _check_env(cfg.env)
+    _check_agent_and_training(cfg)
+
+
+def _check_env(e: DictConfig) -> None:
+    _require(e.name in ENVS, f"unknown env.name {e.name!r}: pick one of {sorted(ENVS)} (env=<name>)")
+    check_map(e.get("map"))
     _require(e.goal_threshold > 0, f"env.goal_threshold must be > 0, got {e.goal_threshold!r}")
     _require(e.max_steps is None or (_is_int(e.max_steps) and e.max_steps >= 1),
              f"env.max_steps must be null or an integer >= 1, got {e.max_steps!r}")
@@ -59,6 +97,9 @@ def validate(cfg: DictConfig) -> None:
         _require(-1 <= fu < 1, f"env.fail_up must be in [-1, 1) (the up axis' vertical component; 0: flipped), got {fu!r}")
         _require(fh is None or fh > 0.6, f"env.fail_height must be null or above the standing torso height (~0.6 m), got {fh!r}")
 
+
+
+def _check_agent_and_training(cfg: DictConfig) -> None:
     a = cfg.agent
     _require(isinstance(a.get("relative_inputs", False), bool),
              f"agent.relative_inputs must be true or false, got {a.get('relative_inputs')!r}")
@@ -110,3 +151,39 @@ def validate(cfg: DictConfig) -> None:
     _require(t.evaluator in ("inline", "async"), f"train.evaluator must be inline or async, got {t.evaluator!r}")
     _require(isinstance(t.stacked_updates, bool), f"train.stacked_updates must be true or false, got {t.stacked_updates!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
+
+
+PLANNER_NAMES = ("vanilla", "rrt", "prm")  # ``planners.PLANNERS`` (checked there too)
+QUERY_PAIRS = ("cross_room", "uniform")
+
+
+def validate_evaluation(cfg: DictConfig) -> None:
+    """Checks on a composed ``conf/evaluate.yaml`` config that need no checkpoint (quick: before the
+    heavy imports). The planner's own values are checked when it is built."""
+    _check_device(cfg)
+    _require(_is_int(cfg.seed), f"seed must be an integer, got {cfg.seed!r}")
+    _require(_is_int(cfg.layers) and cfg.layers >= 1, f"layers must be an integer >= 1, got {cfg.layers!r}")
+    _require(_is_int(cfg.episodes) and cfg.episodes >= 1, f"episodes must be an integer >= 1, got {cfg.episodes!r}")
+    _require(cfg.pairs in QUERY_PAIRS, f"pairs={cfg.pairs!r} is unknown: pick one of {QUERY_PAIRS}")
+    _require(_is_int(cfg.pair_seed), f"pair_seed must be an integer, got {cfg.pair_seed!r}")
+    _require(cfg.planner.name in PLANNER_NAMES, f"planner={cfg.planner.name!r} is unknown: pick one of {PLANNER_NAMES}")
+    b = cfg.budget
+    _require(b.max_time is not None or b.max_iterations is not None,
+             "a planning budget needs budget.max_time or budget.max_iterations (or both); got neither")
+    _require(b.max_time is None or (isinstance(b.max_time, (int, float)) and b.max_time > 0),
+             f"budget.max_time must be null or > 0 seconds, got {b.max_time!r}")
+    _require(b.max_iterations is None or (_is_int(b.max_iterations) and b.max_iterations >= 1),
+             f"budget.max_iterations must be null or an integer >= 1, got {b.max_iterations!r}")
+    x = cfg.execute
+    for name in ("max_steps", "waypoint_steps", "stuck_window"):
+        v = x.get(name)
+        _require(v is None or (_is_int(v) and v >= 1), f"execute.{name} must be null or an integer >= 1, got {v!r}")
+    _require(_is_int(x.max_replans) and x.max_replans >= 0, f"execute.max_replans must be an integer >= 0, got {x.max_replans!r}")
+    r = x.get("stuck_radius")
+    _require(r is None or (isinstance(r, (int, float)) and r > 0), f"execute.stuck_radius must be null or > 0, got {r!r}")
+    edges = list(cfg.buckets)
+    _require(len(edges) >= 2 and all(isinstance(e, (int, float)) for e in edges) and edges == sorted(edges),
+             f"buckets must be >= 2 increasing distance edges, got {edges!r}")
+    _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
+    if cfg.checkpoint is None and cfg.agent.get("oracle", False):
+        _check_env(cfg.env)  # the oracle's env comes from this config (a checkpoint brings its own)

@@ -71,11 +71,13 @@ class AsyncEvaluator:
     def __init__(self, build, starts: torch.Tensor, goals: torch.Tensor, max_steps: int, record: int = 0,
                  max_pending: int = 2, num_threads: int = 1):
         import multiprocessing as mp
+        import os
 
         ctx = mp.get_context("spawn")  # never fork a process that holds torch threads
         self._requests, self._replies = ctx.Queue(), ctx.Queue()
         self._proc = ctx.Process(target=_serve, daemon=True, name="hac-evaluator",
-                                 args=(build, starts, goals, max_steps, record, num_threads, self._requests, self._replies))
+                                 args=(build, starts, goals, max_steps, record, num_threads, self._requests, self._replies,
+                                       os.getpid()))
         self._proc.start()
         self.max_pending, self.pending = max_pending, 0
 
@@ -122,10 +124,14 @@ class AsyncEvaluator:
             self._proc.join()
 
 
-def _serve(build, starts, goals, max_steps, record, num_threads, requests, replies) -> None:
-    """The evaluator process: load each submitted state, run the test episodes, send the result."""
+def _serve(build, starts, goals, max_steps, record, num_threads, requests, replies, parent_pid: int) -> None:
+    """The evaluator process: load each submitted state, run the test episodes, send the result;
+    it ends by itself if the trainer dies without closing it."""
     import io
 
+    from hac.lifeline import exit_with_parent
+
+    exit_with_parent(parent_pid)
     torch.set_num_threads(num_threads)
     try:
         policy, env = build()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import torch
@@ -11,6 +12,7 @@ from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from hac.checkpoint import load_checkpoint
 from hac.config import validate
+from hac.errors import ConfigError
 from hac.evaluation import make_test_pairs
 from hac.factory import (
     episode_limit,
@@ -29,6 +31,32 @@ from hac.training import Trainer, TrainResult
 
 def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
     return build_trainer(cfg, out_dir).run()
+
+
+SHAPE_KEYS = ("env.name", "env.map", "env.resize_factor", "env.cell", "layers", "agent.H", "agent.hidden", "agent.depth",
+              "agent.n_critics", "agent.fourier_freqs", "agent.relative_subgoals", "agent.relative_inputs")
+
+
+def check_resumable(saved: dict, now: dict, ref) -> None:
+    """A checkpoint resumes only a run of the same env, layers and network shapes."""
+    def get(d, dotted):
+        for part in dotted.split("."):
+            d = d.get(part) if isinstance(d, dict) else None
+        return d
+
+    diff = [(k, get(saved, k), get(now, k)) for k in SHAPE_KEYS if get(saved, k) != get(now, k)]
+    if diff:
+        what = ", ".join(f"{k}={a!r} there, {b!r} here" for k, a, b in diff)
+        raise ConfigError(f"train.resume={ref} is a checkpoint of another setup ({what}): give the same values "
+                          f"(e.g. {' '.join(f'{k}={a}' for k, a, _ in diff[:3] if not isinstance(a, list))}) or start a new run")
+
+
+def _rounded_budget(total: int, frames_per_batch: int) -> None:
+    """Say so when ``train.total_steps`` is not a whole number of collector batches (it is rounded up)."""
+    if total % frames_per_batch:
+        up = -(-total // frames_per_batch) * frames_per_batch
+        print(f"note: train.total_steps={total} is rounded up to {up} env steps (whole batches of {frames_per_batch} = "
+              "train.num_envs x steps per batch); give a multiple to train exactly that long", file=sys.stderr, flush=True)
 
 
 def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
@@ -52,6 +80,7 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
         tmp_uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
         resume_path = resolve_checkpoint(str(t.resume), out_dir, tmp_uri)
         resume_state = load_checkpoint(resume_path, map_location=cfg.device)
+        check_resumable(resume_state["config"], OmegaConf.to_container(cfg, resolve=True), t.resume)
 
     resolved = OmegaConf.to_container(cfg, resolve=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -63,6 +92,9 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
         tracker.log_artifact(out_dir / "config.yaml")
     else:
         tracker = NullTracker()
+    frames_per_batch = t.num_envs * (t.steps_per_batch or limit)
+    workers = int(t.get("collector_workers", 1)) if t.collector == "async" else 1
+    _rounded_budget(int(t.total_steps), frames_per_batch // workers)  # each async worker yields its own batches
     evaluator = None
     try:  # a failure before training starts must not leave the run RUNNING
         generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
@@ -71,7 +103,7 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
         evaluator = make_evaluator(cfg, starts, goals, getattr(viz, "test_episodes", 0) if viz is not None else 0)
         trainer = Trainer(
             agent=agent, policy=policy,
-            make_collector=make_collector_factory(cfg, env, policy, t.num_envs * (t.steps_per_batch or limit)),
+            make_collector=make_collector_factory(cfg, env, policy, frames_per_batch),
             eval_env=with_policy_state(eval_env_base, policy), test_starts=starts, test_goals=goals,
             her=make_hindsight_goals(cfg), total_steps=t.total_steps,
             learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg), eval_every=t.eval_every,

@@ -36,6 +36,19 @@ class TrainResult(NamedTuple):
     run_id: str | None
 
 
+class TrainingStopped(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM, after ``last.pt`` was written; ``str()`` says how to resume."""
+
+    def __init__(self, env_steps: int, checkpoint: Path, signum: int = signal.SIGINT):
+        self.env_steps, self.checkpoint, self.signum = env_steps, checkpoint, int(signum)
+        super().__init__(f"stopped at {env_steps} env steps; last.pt written ({checkpoint}); "
+                         f"resume with train.resume={checkpoint}")
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum  # the shell's convention: 130 for Ctrl-C, 143 for SIGTERM
+
+
 class Trainer:
     """Runs training; every argument is explicit (the entry point reads the config).
 
@@ -99,6 +112,7 @@ class Trainer:
         self.env_steps, self.wall_time, self.best_success = c["env_steps"], c["wall_time"], c["best_success"]
         self._next_eval, self._next_ckpt = c["next_eval"], c["next_ckpt"]
         self.curve = [CurvePoint(*p) for p in state["curve"]]
+        self.tracker.restore_metric("test/success", [(p.env_steps, p.success) for p in self.curve])
         set_rng_state(self.generators, state["rng"])
         self._resume_rng = state["rng"]  # again once the collector is built (building it draws)
         for la, buf in zip(self.agent.layers, state.get("buffers", [])):
@@ -108,6 +122,7 @@ class Trainer:
                 la.buffer.set_rng(generator=la.generator)
 
     def _checkpoint(self, name: str) -> Path:
+        self.tracker.flush()  # the store holds every metric the checkpoint covers
         path = save_checkpoint(self.state(), self.out_dir / "checkpoints" / f"{name}.pt")
         self.tracker.log_artifact(path, "checkpoints")
         return path
@@ -146,6 +161,7 @@ class Trainer:
             state = self.state()
             if weights is not None:
                 state["agent"] = weights
+            self.tracker.flush()
             save_checkpoint(state, self.out_dir / "checkpoints" / "best.pt")
         return res.success_rate
 
@@ -187,7 +203,7 @@ class Trainer:
         bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
                    dynamic_ncols=True)
         success = self.curve[-1].success if self.curve else float("nan")
-        status, collector = "FINISHED", None
+        status, collector, stopped = "FINISHED", None, None
         try:
             t_start = time.perf_counter()
             collector = self.make_collector(self.env_steps)
@@ -237,8 +253,10 @@ class Trainer:
                 t_eval = time.perf_counter()
                 success = self._evaluate(success, wait=True)
                 self.wall_time += time.perf_counter() - t_eval
+        except KeyboardInterrupt as e:
+            status, stopped = "KILLED", e
         except BaseException:
-            status = "KILLED"
+            status = "FAILED"
             raise
         finally:
             bar.close()
@@ -255,8 +273,16 @@ class Trainer:
             if self.viz is not None:
                 self.viz.close(self.tracker)
             self.tracker.close(status)
+        if stopped is not None:
+            raise TrainingStopped(self.env_steps, last, getattr(stopped, "signum", signal.SIGINT)) from None
         return TrainResult(self.curve, self.env_steps, self.wall_time, self.best_success, last, self.tracker.run_id)
 
 
+class _Signalled(KeyboardInterrupt):
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
 def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
+    raise _Signalled(signum)

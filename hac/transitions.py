@@ -41,7 +41,6 @@ class HindsightGoals(NamedTuple):
     n_goals: int = 3
 
 
-STRATEGIES = ("future", "final", "final_future")
 
 
 class LayerActions(NamedTuple):

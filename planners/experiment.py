@@ -13,6 +13,8 @@ from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from envs.oracle import OracleAgent
 from hac.checkpoint import load_checkpoint
+from hac.config import validate_evaluation
+from hac.errors import ConfigError
 from hac.evaluation import make_test_pairs
 from hac.factory import episode_limit, make_agent, make_env, with_policy_state
 from hac.policy import HierarchicalPolicy
@@ -22,8 +24,8 @@ from planners.evaluation import cross_room_pairs, summarize
 from planners.executor import execute
 
 
-class EvalConfigError(ValueError):
-    pass
+class EvalConfigError(ConfigError):
+    """A bad evaluation config value (the message says what to change)."""
 
 
 def make_planner(p: DictConfig) -> Planner:
@@ -79,21 +81,27 @@ def query_pairs(cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
 def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if int(cfg.episodes) < 1:
-        raise EvalConfigError(f"episodes must be >= 1, got {cfg.episodes}")
+    validate_evaluation(cfg)
     torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     agent, run_cfg, source = load_agent(cfg, out_dir)
     tracker = _tracker(cfg, source, run_cfg.env.name)
     try:  # from here on a failure closes the MLflow run as FAILED
-        planner = make_planner(cfg.planner)
-        budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
         n = int(cfg.episodes)
         max_steps = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
         env = make_env(run_cfg, n, cfg.seed + 7)
         env.max_steps = max_steps
         starts, goals = query_pairs(cfg, env)
-        planner.setup(PlanningContext(agent, goal_valid=env.is_free))
+        unreachable = int((~torch.isfinite(env.geodesic(starts.cpu(), goals.cpu()))).sum())
+        if unreachable:
+            raise EvalConfigError(f"{unreachable} of {n} (start, goal) pairs cannot be reached in this maze (its free space "
+                                  "is not connected): train on a connected map, or give pairs=uniform within one part")
+        try:  # the planner's own values: a bad one is the user's to change
+            planner = make_planner(cfg.planner)
+            budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
+            planner.setup(PlanningContext(agent, goal_valid=env.is_free))
+        except (ValueError, TypeError) as e:
+            raise EvalConfigError(f"planner={cfg.planner.name}: {e}") from None
         tenv = with_policy_state(env, HierarchicalPolicy(agent))
         rec, on_plan = _recorder(cfg, env, agent, planner, starts, goals, out_dir, tracker.run_id)
         t0 = time.perf_counter()

@@ -6,6 +6,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from analysis.compare import load_reports, plot_success_by_distance, table
+from hac.errors import ConfigError
 from hac.experiment import train_from_config
 from planners.experiment import EvalConfigError, evaluate_from_config
 
@@ -96,9 +97,9 @@ def test_bad_evaluation_configs_say_what_to_change(conf_dir, tmp_path):
         evaluate_from_config(_cfg(conf_dir, "agent=oracle", "checkpoint=x.pt"), tmp_path)
     with pytest.raises(FileNotFoundError, match="no such checkpoint"):
         evaluate_from_config(_cfg(conf_dir, "checkpoint=missing/x.pt"), tmp_path)
-    with pytest.raises(EvalConfigError, match="pairs="):
+    with pytest.raises(ConfigError, match="pairs="):
         evaluate_from_config(_cfg(conf_dir, "agent=oracle", "pairs=diagonal"), tmp_path)
-    with pytest.raises(EvalConfigError, match="episodes must be"):
+    with pytest.raises(ConfigError, match="episodes must be"):
         evaluate_from_config(_cfg(conf_dir, "agent=oracle", "episodes=0"), tmp_path)
 
 

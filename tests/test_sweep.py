@@ -13,13 +13,13 @@ from omegaconf import OmegaConf
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _multirun(script, args, tmp_path, name):
+def _multirun(script, args, tmp_path, name, rc=0):
     uri = f"sqlite:///{tmp_path / (name + '.db')}"
     sweep_dir = tmp_path / name
     cmd = [sys.executable, script, "-m", *args, "hydra.launcher.n_jobs=2", f"logger.tracking_uri={uri}", f"hydra.sweep.dir={sweep_dir}"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert out.returncode == rc, out.stdout[-3000:] + out.stderr[-3000:]  # 1: a job failed
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(uri)
@@ -34,7 +34,7 @@ def eval_sweep(tmp_path_factory):
     # 3 x 2 = 6 jobs, 2 at a time; interp_dist=-1 is a bad value, so 2 of the jobs fail
     args = ["agent=oracle", "planner=rrt", "planner.thresholds=3.0,4.5", "planner.interp_dist=0.5,1.0,-1.0", "episodes=2",
             "budget.max_time=null", "budget.max_iterations=300", "progress=false"]
-    return _multirun("evaluate.py", args, tmp_path_factory.mktemp("sweep"), "eval")
+    return _multirun("evaluate.py", args, tmp_path_factory.mktemp("sweep"), "eval", rc=1)
 
 
 def test_multirun_makes_a_parent_run_with_a_child_per_job(eval_sweep):
@@ -73,6 +73,19 @@ def test_training_sweep_aggregates_learning_curves(tmp_path):
     assert parent.info.status == "FINISHED"
     assert (sweep_dir / "sweep_curves.png").exists()
     assert "| 0 |" in (sweep_dir / "sweep_table.md").read_text()
+
+
+def test_a_training_job_with_a_bad_value_gets_a_failed_run_and_the_sweep_exits_1(tmp_path):
+    """layers=0 fails in the config check, before the job's tracker exists: a FAILED child run is made for it."""
+    args = ["debug=ci", "layers=2,0", "train.total_steps=800", "logger=mlflow", "logger.backend=mlflow"]
+    client, parent, children, sweep_dir, _ = _multirun("train.py", args, tmp_path, "train", rc=1)
+    status = {c.data.tags["sweep.layers"]: c.info.status for c in children}
+    assert status == {"2": "FINISHED", "0": "FAILED"}
+    bad = next(c for c in children if c.data.tags["sweep.layers"] == "0")
+    assert "layers must be an integer >= 1" in bad.data.tags["error"]
+    assert parent.info.status == "FAILED"
+    md = (sweep_dir / "sweep_table.md").read_text()
+    assert md.count("| FAILED |") == 1 and md.count("| FINISHED |") == 1
 
 
 @pytest.mark.parametrize("config", ["train", "evaluate"])
