@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -161,33 +162,44 @@ def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list
 
 
 def open_store(uri: str):
-    """An ``MlflowClient`` on ``uri`` with its store ready. A new SQLite store is created under a file
-    lock (two runs starting at once on a new ``mlflow.db`` otherwise race in its schema migration);
-    a file that is not an MLflow database gets a clear error."""
+    """An ``MlflowClient`` on ``uri`` with its store ready. A SQLite store is opened under a file lock:
+    the client creates or migrates the schema when it opens the store, and two runs starting at once
+    on a new ``mlflow.db`` otherwise race in that migration. A file that is not an MLflow database
+    gets a clear error."""
+    from contextlib import nullcontext
+
     from mlflow.tracking import MlflowClient
 
     from hac.errors import ConfigError
 
-    client = MlflowClient(uri)
     path = Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
     try:
-        if path is None:
+        with _file_lock(path.with_name(path.name + ".lock")) if path is not None else nullcontext():
+            client = MlflowClient(uri)
             client.search_experiments(max_results=1)
-            return client
-        import fcntl
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path.with_name(path.name + ".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            try:
-                client.search_experiments(max_results=1)  # creates / migrates the schema, one process at a time
-            finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
-    except Exception as e:  # noqa: BLE001 - sqlalchemy / mlflow raise many kinds
+    except Exception as e:  # noqa: BLE001 - sqlalchemy / alembic / mlflow raise many kinds
         where = path if path is not None else uri
-        raise ConfigError(f"the MLflow store {where} cannot be opened ({type(e).__name__}: {str(e).splitlines()[0][:200]}): "
-                          "move the file away, or give another logger.tracking_uri=..., or logger=none") from None
+        first = (str(e).splitlines() or [""])[0][:200]
+        raise ConfigError(f"the MLflow store {where} cannot be opened ({type(e).__name__}: {first}): move the file "
+                          "away, or give another logger.tracking_uri=..., or logger=none") from None
     return client
+
+
+@contextmanager
+def _file_lock(path: Path):
+    """An exclusive lock on ``path`` (created), held for the block; a no-op where ``fcntl`` is missing."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def download_run_checkpoint(run_id: str, dst: str | Path, tracking_uri: str | None = None,

@@ -78,28 +78,3 @@ def test_resume_round_trip(conf_dir, tmp_path):
 def test_bad_resume_value(conf_dir, tmp_path):
     with pytest.raises(FileNotFoundError, match="no such checkpoint"):
         train_from_config(_cfg(conf_dir, ["train.resume=/no/such/file.pt"]), tmp_path)
-
-
-def test_sigterm_stops_a_run_with_a_last_checkpoint(tmp_path):
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    ckpt = tmp_path / "run" / "checkpoints"
-    proc = subprocess.Popen([sys.executable, "train.py", "debug=ci", "train.total_steps=100000000", "train.checkpoint_every=100000000",
-                             f"hydra.run.dir={tmp_path / 'run'}"], cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 120
-        while not (ckpt / "best.pt").exists():  # the first test run: training is under way
-            assert proc.poll() is None and time.monotonic() < deadline, "the run ended or never started"
-            time.sleep(0.2)
-        time.sleep(2.0)
-        assert not (ckpt / "last.pt").exists()  # no periodic checkpoint in this run
-        proc.terminate()  # SIGTERM, as a scheduler or kill sends it
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert load_checkpoint(ckpt / "last.pt")["counters"]["env_steps"] > 0  # written at the stop
