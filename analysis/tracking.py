@@ -166,12 +166,14 @@ def open_store(uri: str):
     the client creates or migrates the schema when it opens the store, and two runs starting at once
     on a new ``mlflow.db`` otherwise race in that migration. A file that is not an MLflow database
     gets a clear error."""
+    import logging
     from contextlib import nullcontext
 
     from mlflow.tracking import MlflowClient
 
     from hac.errors import ConfigError
 
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.WARNING)  # its schema set-up chatter
     path = Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
     try:
         with _file_lock(path.with_name(path.name + ".lock")) if path is not None else nullcontext():

@@ -53,8 +53,13 @@ ANT_MAZES: dict[str, tuple[str, ...]] = {"four_rooms": ANT_FOUR_ROOMS, "open": A
 
 def build_model(rows: Sequence[str], cell: float = CELL) -> mujoco.MjModel:
     """AntMaze's MuJoCo model (Gymnasium's ant.xml plus the maze's wall boxes) for ``rows``, ``cell`` m a cell."""
+    import contextlib
+    import io
+
     from gymnasium.envs.mujoco import ant_v5
-    from gymnasium_robotics.envs.maze.maze_v4 import Maze
+
+    with contextlib.redirect_stderr(io.StringIO()):  # its import prints a notice about the Adroit hand envs
+        from gymnasium_robotics.envs.maze.maze_v4 import Maze
 
     ant_xml = os.path.join(os.path.dirname(ant_v5.__file__), "assets", "ant.xml")
     maze_map = [[1 if c in "1#" else 0 for c in row] for row in rows]

@@ -46,7 +46,8 @@ def check_resumable(saved: dict, now: dict, ref) -> None:
 
     diff = [(k, get(saved, k), get(now, k)) for k in SHAPE_KEYS if get(saved, k) != get(now, k)]
     if diff:
-        what = ", ".join(f"{k}={a!r} there, {b!r} here" for k, a, b in diff)
+        what = ", ".join(f"{k} differs" if isinstance(a, list) or isinstance(b, list) else f"{k}={a!r} there, {b!r} here"
+                         for k, a, b in diff)
         raise ConfigError(f"train.resume={ref} is a checkpoint of another setup ({what}): give the same values "
                           f"(e.g. {' '.join(f'{k}={a}' for k, a, _ in diff[:3] if not isinstance(a, list))}) or start a new run")
 

@@ -1,0 +1,161 @@
+"""The catalogue of bad inputs: each one ends with a single line that says what to change, exit
+status 2 and no traceback, as ``train.py`` / ``evaluate.py`` run it (``analysis.sweep_tracking.run_job``
+with the entry point's quick check first)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from analysis.sweep_tracking import run_job
+from hac.config import validate, validate_evaluation
+
+ROOT = Path(__file__).resolve().parents[1]
+NO_CUDA = not torch.cuda.is_available()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """Files a user might give by mistake, and a real checkpoint of a 2-layer point-maze run."""
+    from hac.experiment import train_from_config
+
+    d = tmp_path_factory.mktemp("bad")
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["debug=ci", "layers=2", "train.total_steps=300", "train.num_envs=2",
+                                          "train.learning_starts=100", "train.eval_episodes=2"])
+    ckpt = train_from_config(cfg, d / "run").last_checkpoint
+    (d / "notes.pt").write_text("my notes, not a checkpoint\n")
+    data = ckpt.read_bytes()
+    (d / "cut.pt").write_bytes(data[: len(data) // 2])
+    (d / "junk.db").write_text("this is not a database\n" * 50)
+    torch.save({"weights": torch.zeros(3)}, d / "foreign.pt")
+    return {"ckpt": str(ckpt), "text": str(d / "notes.pt"), "cut": str(d / "cut.pt"), "junk_db": str(d / "junk.db"),
+            "foreign": str(d / "foreign.pt"), "dir": d}
+
+
+TRAIN = [  # overrides, what the message must say
+    (["layers=0"], "layers must be an integer >= 1, got 0"),
+    (["layers=abc"], "layers must be an integer >= 1, got 'abc'"),
+    (["seed=x"], "seed must be an integer"),
+    (["device=tpu"], "device must be cpu or cuda"),
+    pytest.param(["device=cuda"], "CUDA is not available here: use device=cpu",
+                 marks=pytest.mark.skipif(not NO_CUDA, reason="CUDA is available")),
+    (["num_threads=0"], "num_threads must be >= 1"),
+    (["env.name=nope"], "unknown env.name 'nope'"),
+    (["env.map=[111,101,111]"], "quote every row"),
+    (["env.map=['010','111','000']"], "free space is not connected"),
+    (["env.map=['00','000']"], "make all rows equally long"),
+    (["env.map=['0x0']"], "use '0' or '.' (free), '1' or '#' (wall)"),
+    (["env.goal_threshold=0"], "env.goal_threshold must be > 0"),
+    (["env.resize_factor=0"], "env.resize_factor must be an integer >= 1"),
+    (["agent.H=0"], "agent.H must be an integer >= 1"),
+    (["agent.algo=sac"], "agent.algo must be one of"),
+    (["agent.gamma=1.5"], "agent.gamma must be in (0, 1]"),
+    (["agent.exploration.random_prob=2"], "is a probability: give a value in [0, 1]"),
+    (["agent.hindsight_goals.strategy=nope"], "agent.hindsight_goals.strategy must be one of"),
+    (["train.total_steps=0"], "train.total_steps must be an integer >= 1"),
+    (["train.collector=gpu"], "train.collector must be sync or async"),
+    (["train.evaluator=x"], "train.evaluator must be inline or async"),
+    (["layers=3", "train.updates_per_batch=[1,2]"], "a list of 3 of them (one per layer)"),
+    (["train.collector=sync", "train.collector_workers=2"], "needs train.collector=async"),
+    (["train.stop_success=1.5"], "train.stop_success must be null or in (0, 1]"),
+    (["logger.backend=wandb"], "logger.backend must be mlflow or none"),
+    (["train.resume=/no/such/last.pt"], "no such checkpoint file"),
+    (["train.resume={text}"], "is not a readable checkpoint"),
+    (["train.resume={cut}"], "it may be truncated"),
+    (["train.resume={foreign}"], "not a checkpoint of this project"),
+    (["layers=3", "train.resume={ckpt}"], "a checkpoint of another setup (layers=2 there, 3 here"),
+    (["env=ant", "layers=2", "train.resume={ckpt}"], "env.name='four_rooms' there, 'ant' here"),
+    (["logger.backend=mlflow", "logger.tracking_uri=sqlite:///{junk_db}"], "cannot be opened"),
+    (["logger.backend=mlflow", "logger.tracking_uri=sqlite:///{dir}/fresh.db", "train.resume=0123456789abcdef"],
+     "is neither a checkpoint file nor a run"),
+]
+
+EVALUATE = [
+    (["agent=oracle", "episodes=0"], "episodes must be an integer >= 1"),
+    (["agent=oracle", "pairs=diagonal"], "pairs='diagonal' is unknown"),
+    (["agent=oracle", "planner.name=astar"], "planner='astar' is unknown"),
+    (["agent=oracle", "execute.max_steps=0"], "execute.max_steps must be null or an integer >= 1"),
+    (["agent=oracle", "execute.stuck_radius=-1"], "execute.stuck_radius must be null or > 0"),
+    (["agent=oracle", "budget.max_time=null", "budget.max_iterations=null"], "needs budget.max_time or budget.max_iterations"),
+    (["agent=oracle", "layers=abc"], "layers must be an integer >= 1, got 'abc'"),
+    pytest.param(["agent=oracle", "device=cuda"], "CUDA is not available here",
+                 marks=pytest.mark.skipif(not NO_CUDA, reason="CUDA is available")),
+    (["agent=oracle", "planner=rrt", "planner.interp_dist=-1"], "planner=rrt: interp_dist must be > 0"),
+    (["agent=oracle", "planner=prm", "planner.n_nodes=1"], "planner=prm: n_nodes must be >= 2"),
+    (["agent=oracle", "env.map=['010','111','000']"], "free space is not connected"),
+    (["agent=oracle", "env=ant"], "has no gait for env=ant"),
+    (["agent=oracle", "checkpoint=x.pt"], "needs no checkpoint"),
+    (["checkpoint=null"], "give checkpoint=<file or MLflow run id>"),
+    (["checkpoint=missing/x.pt"], "no such checkpoint file"),
+    (["checkpoint={text}", "logger=none"], "is not a readable checkpoint"),
+    (["agent=oracle", "buckets=[10,5]"], "buckets must be >= 2 increasing distance edges"),
+]
+
+
+def _run(files, config, overrides, tmp_path, capsys):
+    from hac.experiment import train_from_config
+    from planners.experiment import evaluate_from_config
+
+    overrides = [o.format(**files) for o in overrides]
+    base = ["debug=ci"] if config == "train" else ["logger=none", "progress=false", "episodes=2"]
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(config, overrides=[*base, *overrides])
+    fn, check = (train_from_config, validate) if config == "train" else (evaluate_from_config, validate_evaluation)
+    with pytest.raises(SystemExit) as stop:
+        run_job(fn, cfg, tmp_path / "out", check=check)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("note:")]
+    return stop.value.code, lines, err
+
+
+@pytest.mark.parametrize("overrides, message", TRAIN)
+def test_training_input(files, overrides, message, tmp_path, capsys):
+    code, lines, err = _run(files, "train", overrides, tmp_path, capsys)
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
+    assert message in lines[0] and "Traceback" not in err
+
+
+@pytest.mark.parametrize("overrides, message", EVALUATE)
+def test_evaluation_input(files, overrides, message, tmp_path, capsys):
+    code, lines, err = _run(files, "evaluate", overrides, tmp_path, capsys)
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
+    assert message in lines[0] and "Traceback" not in err
+
+
+def test_the_catalogue_is_long_enough():
+    assert len(TRAIN) + len(EVALUATE) >= 30
+
+
+@pytest.mark.parametrize("script, args, message", [
+    ("train.py", ["layers=0"], "error: layers must be an integer >= 1, got 0"),
+    ("evaluate.py", ["agent=oracle", "execute.max_steps=0"], "error: execute.max_steps must be null or an integer >= 1"),
+])
+def test_the_command_line_prints_the_message_alone(script, args, message):
+    out = subprocess.run([sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip() == message + out.stderr.strip()[len(message):] and "\n" not in out.stderr.strip()
+    assert "Traceback" not in out.stderr + out.stdout
+
+
+def test_a_disconnected_maze_is_refused_before_training(tmp_path):
+    from hac.config import check_map
+    from hac.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"cell \(row, col\) \(0, 2\) cannot be reached"):
+        check_map(["010", "111", "000"])
+    check_map(["000", "010", "000"])  # a ring is connected
+
+
+def test_a_budget_that_is_not_whole_batches_says_it_is_rounded(tmp_path, capsys):
+    from hac.experiment import train_from_config
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["debug=ci", "layers=2", "train.total_steps=310", "train.num_envs=2",
+                                          "train.learning_starts=100", "train.eval_episodes=2"])
+    res = train_from_config(cfg, tmp_path)  # batches of 2 envs x 25 steps (H ** layers = 5 ** 2)
+    assert res.env_steps == 350
+    assert "train.total_steps=310 is rounded up to 350 env steps" in capsys.readouterr().err
