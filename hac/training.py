@@ -189,7 +189,8 @@ class Trainer:
 
     def run(self) -> TrainResult:
         """Train; SIGTERM (a scheduler's stop, or ``kill``) ends the run like Ctrl-C: ``last.pt`` is
-        written and the MLflow run is closed as KILLED."""
+        written, the MLflow run is closed as KILLED and ``TrainingStopped`` is raised (its message
+        says how to resume). Another error closes the run as FAILED and propagates."""
         previous = None
         if threading.current_thread() is threading.main_thread():
             previous = signal.signal(signal.SIGTERM, _raise_interrupt)

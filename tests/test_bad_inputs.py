@@ -159,3 +159,18 @@ def test_a_budget_that_is_not_whole_batches_says_it_is_rounded(tmp_path, capsys)
     res = train_from_config(cfg, tmp_path)  # batches of 2 envs x 25 steps (H ** layers = 5 ** 2)
     assert res.env_steps == 350
     assert "train.total_steps=310 is rounded up to 350 env steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: str(d / "missing"), "no such file or folder"),
+    (lambda d: str(d), "no evaluation.json under"),
+    (lambda d: (d / "evaluation.json").write_text("{not json") and str(d / "evaluation.json"), "JSONDecodeError"),
+])
+def test_compare_says_what_to_give(make, message, tmp_path, capsys, monkeypatch):
+    from analysis import compare
+
+    monkeypatch.setattr(sys, "argv", ["compare", make(tmp_path)])
+    with pytest.raises(SystemExit) as stop:
+        compare.main()
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and message in err and "Traceback" not in err

@@ -64,13 +64,13 @@ def _wait_for(path: Path, proc, timeout: float = 180) -> None:
 def test_kill_9_leaves_no_orphans_no_lost_metrics_and_the_next_run_closes_the_dead_one(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     proc = _train(tmp_path, "logger=mlflow", "logger.backend=mlflow", f"logger.tracking_uri={uri}", "train.evaluator=async",
-                  "train.checkpoint_every=1000", "train.eval_every=1000")
+                  "train.collector=async", "train.checkpoint_every=1000", "train.eval_every=1000")
     last = tmp_path / "run" / "checkpoints" / "last.pt"
     try:
         _wait_for(last, proc)
         time.sleep(1.0)
         kids = children(proc.pid)
-        assert kids, "the async evaluator process should be running"
+        assert len(kids) >= 2, "the async evaluator and collector worker should be running"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
         deadline = time.monotonic() + 15
