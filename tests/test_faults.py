@@ -91,7 +91,14 @@ def test_kill_9_leaves_no_orphans_no_lost_metrics_and_the_next_run_closes_the_de
 
     from hac.experiment import train_from_config
 
-    # the resume: the dead run is reopened, its curve in the store completed from the checkpoint
+    # the resume: the dead run is reopened, its curve in the store completed from the checkpoint; as if
+    # the points had been lost (a store restored from an older copy), drop them from the store first
+    import sqlite3
+
+    with sqlite3.connect(tmp_path / "mlflow.db") as db:
+        for table in ("metrics", "latest_metrics"):
+            db.execute(f"DELETE FROM {table} WHERE key = 'test/success' AND run_uuid = ?", (run.info.run_id,))
+    assert not client.get_metric_history(run.info.run_id, "test/success")
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=["debug=ci", "logger=mlflow", "logger.backend=mlflow", f"logger.tracking_uri={uri}",
                                           f"train.resume={last}", f"train.total_steps={state['counters']['env_steps'] + 500}"])
