@@ -59,8 +59,12 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """A checkpoint's state; a missing, truncated or foreign file gets an error naming it."""
+TRAINING_KEYS = ("agent", "config")  # what a training checkpoint (last.pt / best.pt) always holds
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu", required: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A checkpoint's state; a missing, truncated or foreign file (one without the ``required`` keys)
+    gets an error naming it."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(f"no checkpoint at {path}: give a checkpoint file or an MLflow run id to train.resume")
@@ -70,8 +74,8 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         first = (str(e).splitlines() or [""])[0][:160]
         raise ConfigError(f"{path} is not a readable checkpoint ({type(e).__name__}: {first}); it may be truncated "
                           "(a copy cut short) or another kind of file: give a .pt file this project wrote") from None
-    if not isinstance(state, dict) or not {"agent", "config"} <= set(state):
-        raise ConfigError(f"{path} is a torch file but not a checkpoint of this project (no 'agent' and 'config'): "
+    if required and not (isinstance(state, dict) and set(required) <= set(state)):
+        raise ConfigError(f"{path} is a torch file but not a checkpoint of this project (no {' and '.join(map(repr, required))}): "
                           "give a last.pt / best.pt that train.py wrote")
     return state
 

@@ -10,7 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
-from hac.checkpoint import load_checkpoint
+from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate
 from hac.errors import ConfigError
 from hac.evaluation import make_test_pairs
@@ -80,7 +80,7 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
     if t.resume is not None:
         tmp_uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
         resume_path = resolve_checkpoint(str(t.resume), out_dir, tmp_uri)
-        resume_state = load_checkpoint(resume_path, map_location=cfg.device)
+        resume_state = load_checkpoint(resume_path, map_location=cfg.device, required=TRAINING_KEYS)
         check_resumable(resume_state["config"], OmegaConf.to_container(cfg, resolve=True), t.resume)
 
     resolved = OmegaConf.to_container(cfg, resolve=True)

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from envs.oracle import OracleAgent
-from hac.checkpoint import load_checkpoint
+from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate_evaluation
 from hac.errors import ConfigError
 from hac.evaluation import make_test_pairs
@@ -56,7 +56,7 @@ def load_agent(cfg: DictConfig, out_dir: Path):
         raise EvalConfigError("give checkpoint=<file or MLflow run id> of a trained agent, or evaluate agent=oracle")
     uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
     path = resolve_checkpoint(str(cfg.checkpoint), out_dir, uri, "checkpoint", ("checkpoints/best.pt", "checkpoints/last.pt"))
-    state = load_checkpoint(path, map_location=cfg.device)
+    state = load_checkpoint(path, map_location=cfg.device, required=TRAINING_KEYS)
     run_cfg = OmegaConf.create(state["config"])
     run_cfg.device = cfg.device
     env = make_env(run_cfg, 1, cfg.seed)

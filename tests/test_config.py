@@ -42,7 +42,7 @@ def test_debug_config_shrinks_the_run(conf_dir):
 @pytest.mark.parametrize("override, msg", [
     ("layers=0", "layers must be an integer >= 1, got 0"),
     ("agent.H=-2", "agent.H must be an integer >= 1, got -2"),
-    ("env.name=nope", "unknown env 'nope'"),
+    ("env.name=nope", "unknown env.name 'nope'"),
     ("env.goal_threshold=0", "env.goal_threshold must be > 0"),
     ("agent.algo=ppo", "agent.algo must be one of"),
     ("agent.exploration.lambda_test=1.5", "lambda_test is a probability"),

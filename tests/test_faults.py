@@ -8,6 +8,7 @@ SIGTERM ends a run with one line saying how to resume, exit status 143.
 
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -93,8 +94,6 @@ def test_kill_9_leaves_no_orphans_no_lost_metrics_and_the_next_run_closes_the_de
 
     # the resume: the dead run is reopened, its curve in the store completed from the checkpoint; as if
     # the points had been lost (a store restored from an older copy), drop them from the store first
-    import sqlite3
-
     with sqlite3.connect(tmp_path / "mlflow.db") as db:
         for table in ("metrics", "latest_metrics"):
             db.execute(f"DELETE FROM {table} WHERE key = 'test/success' AND run_uuid = ?", (run.info.run_id,))
