@@ -128,19 +128,21 @@ def test_the_next_run_marks_a_run_left_running_by_a_dead_process_killed(tmp_path
         t.close()
 
 
-def test_sigterm_ends_with_one_line_and_exit_code_143(tmp_path):
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_sigterm_ends_with_one_line_and_exit_code_143(tmp_path, signum, code):
+    """SIGTERM (a scheduler, ``kill``) and SIGINT (Ctrl-C) alike."""
     proc = _train(tmp_path, "train.checkpoint_every=100000000")
     ckpt = tmp_path / "run" / "checkpoints"
     try:
         _wait_for(ckpt / "best.pt", proc)  # the first test run: training is under way
         time.sleep(1.0)
         assert not (ckpt / "last.pt").exists()  # no periodic checkpoint in this run
-        proc.terminate()
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 143
+    assert proc.returncode == code
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     assert "Traceback" not in err and len(lines) == 1, err[-2000:]
     steps = load_checkpoint(ckpt / "last.pt")["counters"]["env_steps"]
