@@ -43,10 +43,7 @@ def time_planners(agent, env, starts, goals, budget, prm_nodes):
         if name == "prm":
             kw = {"n_nodes": prm_nodes}
         planner = PLANNERS[name](**kw).setup(ctx)
-        t0 = time.perf_counter()
-        if name == "prm":  # the roadmap is built once; time it apart from the queries
-            planner.solve(starts[0], goals[0], budget=budget, rng=torch.Generator())
-        build = time.perf_counter() - t0
+        build = planner.prepare(torch.Generator())  # the roadmap, built once, timed apart from the queries
         times, q, exact = [], [], 0
         for s, g in zip(starts, goals):
             r = planner.solve(s, g, budget=budget, rng=torch.Generator().manual_seed(0))

@@ -28,7 +28,7 @@ from torchrl.envs import EnvBase
 
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import is_free, parse_maze, room_labels, room_of
-from envs.registry import PAIRS
+from envs.names import PAIRS
 from envs.spaces import AntSpaces, Box, reached
 from hac import keys
 

@@ -6,6 +6,10 @@ seed and a device; ``KIND[name]`` says which family of config values it reads.
 
 from __future__ import annotations
 
+from envs.names import PAIRS
+
+__all__ = ["ENVS", "KIND", "PAIRS"]
+
 
 def make_point_maze(e, num_envs, max_steps, seed, device):
     from envs.four_rooms import PointMazeEnv
@@ -30,4 +34,3 @@ def make_ant_maze(e, num_envs, max_steps, seed, device):
 
 ENVS = {"four_rooms": make_point_maze, "point_maze": make_point_maze, "ant": make_ant_maze, "ant_reacher": make_ant_maze}
 KIND = {"four_rooms": "point", "point_maze": "point", "ant": "ant", "ant_reacher": "ant"}
-PAIRS = ("rooms", "uniform")  # the ant's start / goal draws (``AntMazeEnv(pairs=...)``)

@@ -1,7 +1,10 @@
 """The planner contract every planner implements (in the spirit of OMPL's ``Planner``).
 
-``setup(context)`` once on an agent and its space mappings; ``solve(start, goal, budget=, rng=)``
-per query, returning a ``PlanResult``; ``clear_query()`` forgets the query (a roadmap planner keeps
+``setup(context)`` once on an agent and its space mappings; ``prepare(rng)`` optionally, for the
+query-independent work (a roadmap); ``solve(start, goal, budget=, rng=)`` per query, returning a
+``PlanResult``: every planner stops at its budget (``Budget``: iterations and / or wall time) and
+draws every random number from ``rng`` (the same generator state gives the same plan);
+``clear_query()`` forgets the query (a roadmap planner keeps
 its roadmap, a tree planner drops its tree); ``clear()`` forgets everything; ``planner_data()``
 exposes the graph or tree as tensors for visualisation. Planners never draw or print.
 """
@@ -127,6 +130,12 @@ class Planner:
         self.context = context
         self.clear()
         return self
+
+    def prepare(self, rng: torch.Generator) -> float:
+        """Do the query-independent work now, outside any query's budget (a roadmap planner's
+        learning phase); returns its wall time in seconds. Without it ``solve`` does that work too,
+        under its budget."""
+        return 0.0
 
     def solve(self, start: torch.Tensor, goal: torch.Tensor, *, budget: Budget, rng: torch.Generator) -> PlanResult:
         raise NotImplementedError

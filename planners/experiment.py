@@ -104,8 +104,10 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
             raise EvalConfigError(f"planner={cfg.planner.name}: {e}") from None
         tenv = with_policy_state(env, HierarchicalPolicy(agent))
         rec, on_plan = _recorder(cfg, env, agent, planner, starts, goals, out_dir, tracker.run_id)
+        rng = torch.Generator().manual_seed(cfg.seed)
         t0 = time.perf_counter()
-        ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=torch.Generator().manual_seed(cfg.seed),
+        setup_time = planner.prepare(rng)  # a roadmap's learning phase, reported apart from the queries
+        ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=rng,
                      max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
                      max_replans=cfg.execute.max_replans, stuck_window=cfg.execute.stuck_window,
                      stuck_radius=cfg.execute.stuck_radius, reset_on_waypoint=cfg.execute.get("reset_on_waypoint", True),
@@ -113,7 +115,7 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         wall = time.perf_counter() - t0
         geo = env.geodesic(starts.cpu(), goals.cpu())
         summary = summarize(ex, geo, list(cfg.buckets))
-        summary["wall_time_s"] = wall
+        summary["wall_time_s"], summary["setup_time_s"] = wall, setup_time
         report = {
             "planner": cfg.planner.name, "label": _label(cfg), "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
             "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),

@@ -1,11 +1,13 @@
 """A roadmap from the replay buffer, as "Search on the Replay Buffer" (Eysenbach et al. 2019) builds it.
 
-``n_nodes`` states are drawn from a layer's replay buffer; the distance between two of them is
-the number of the layer's actions to go, ``1 - Q_i(s_u, v_w, pi_i(s_u, v_w))`` (pessimistic: the
-largest over a critic ensemble; HAC's Q is 0 on the action that reaches, so the ``1`` makes every
-hop cost at least one action and a path of zero-cost hops impossible); an edge joins them when
-it is below ``max_dist``; all-pairs shortest paths come
-from scipy. The roadmap stays across queries until the buffer is written to again.
+``n_nodes`` states are drawn from a layer's replay buffer (with the solve's ``rng``); the distance
+between two of them is the number of the layer's actions to go, ``1 - Q_i(s_u, v_w, pi_i(s_u, v_w))``
+(pessimistic: the largest over a critic ensemble; HAC's Q is 0 on the action that reaches, so the
+``1`` makes every hop cost at least one action and a path of zero-cost hops impossible); an edge
+joins them when it is below ``max_dist``; all-pairs shortest paths come from scipy. The roadmap is
+built inside ``solve`` under its budget, a chunk of distance rows an iteration: a solve whose
+budget ends first returns FAILED and the next solve goes on building. It stays across queries
+until the buffer is written to again.
 
 A query connects the start and the goal to the roadmap with the same distance. During execution
 the waypoint is re-chosen in closed loop (``select_waypoint``): from the current state, the node
@@ -14,6 +16,7 @@ the waypoint is re-chosen in closed loop (``select_waypoint``): from the current
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -22,7 +25,7 @@ from scipy.sparse.csgraph import shortest_path
 
 from envs.spaces import reached
 from hac import keys
-from planners.base import Budget, Planner, PlannerData, PlanResult, Status
+from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
 
 
@@ -31,13 +34,16 @@ class BufferPRM(Planner):
     closed_loop = True
 
     def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
-                 seed: int = 0):
+                 pairs_per_iteration: int = 65_536):
         super().__init__()
         if n_nodes < 2:
             raise ValueError(f"n_nodes must be >= 2, got {n_nodes}")
         if max_dist <= 0:
             raise ValueError(f"max_dist must be > 0 (in the layer's steps), got {max_dist}")
-        self.n_nodes, self.max_dist, self.layer, self.ensemble_reduce, self.seed = n_nodes, max_dist, layer, ensemble_reduce, seed
+        if pairs_per_iteration < 1:
+            raise ValueError(f"pairs_per_iteration must be >= 1, got {pairs_per_iteration}")
+        self.n_nodes, self.max_dist, self.layer, self.ensemble_reduce = n_nodes, max_dist, layer, ensemble_reduce
+        self.pairs_per_iteration = pairs_per_iteration
         self._roadmap = None
 
     def setup(self, context) -> BufferPRM:
@@ -63,33 +69,46 @@ class BufferPRM(Planner):
         """Goals in G as the layer's goals."""
         return self.context.agent.to_layer_goal(self.layer, g)
 
-    def _build(self) -> None:
+    def prepare(self, rng: torch.Generator) -> float:
+        """Build the whole roadmap now (PRM's learning phase), so queries pay only for connecting to it."""
+        t0 = time.perf_counter()
+        self._build(BudgetClock(Budget(max_time=None, max_iterations=sys.maxsize)), rng)
+        return time.perf_counter() - t0
+
+    def _build(self, clock: BudgetClock, rng: torch.Generator) -> bool:
+        """Build (or go on building) the roadmap within ``clock``; True once it is complete."""
         buf = self._buffer
         version = (id(buf), buf.write_count)
-        if self._roadmap is not None and self._roadmap["version"] == version:
-            return
-        n_avail = len(buf)
-        if n_avail < 2:
-            raise ValueError(f"layer {self.layer}'s replay buffer holds {n_avail} transitions: train first (a roadmap needs >= 2)")
-        n = min(self.n_nodes, n_avail)
-        gen = torch.Generator().manual_seed(self.seed)
-        idx = torch.randperm(n_avail, generator=gen)[:n]
-        states = buf.storage[idx][keys.T_STATE].to(self.context.device)
-        sp = self.context.spaces
-        nodes = sp.f_state_to_goal(states)
-        D = self._steps(self.dist.pairwise(self.layer, states, self._targets(nodes)))
-        W = torch.where(D < self.max_dist, D, torch.zeros_like(D)).cpu().numpy().astype(np.float64)
-        np.fill_diagonal(W, 0.0)
-        sp_dist, pred = shortest_path(W, method="D", directed=True, return_predecessors=True)
-        self._roadmap = {
-            "version": version, "states": states, "nodes": nodes,
-            "edges": torch.nonzero(torch.as_tensor(W) > 0),
-            "sp": torch.as_tensor(sp_dist, dtype=torch.float32, device=self.context.device),
-            "pred": pred,
-        }
+        rm = self._roadmap
+        if rm is None or rm["version"] != version:
+            n_avail = len(buf)
+            if n_avail < 2:
+                raise ValueError(f"layer {self.layer}'s replay buffer holds {n_avail} transitions: train first (a roadmap needs >= 2)")
+            n = min(self.n_nodes, n_avail)
+            idx = torch.randperm(n_avail, generator=rng)[:n]
+            states = buf.storage[idx][keys.T_STATE].to(self.context.device)
+            rm = self._roadmap = {"version": version, "states": states, "nodes": self.context.spaces.f_state_to_goal(states),
+                                  "D": torch.empty(n, n, device=self.context.device), "rows": 0, "sp": None}
+        n = rm["states"].shape[0]
+        targets, step = self._targets(rm["nodes"]), max(1, self.pairs_per_iteration // n)
+        while rm["rows"] < n:
+            if clock.exhausted():
+                return False
+            clock.tick()
+            r0, r1 = rm["rows"], min(n, rm["rows"] + step)
+            rm["D"][r0:r1] = self._steps(self.dist.pairwise(self.layer, rm["states"][r0:r1], targets))
+            rm["rows"] = r1
+        if rm["sp"] is None:
+            D = rm.pop("D")
+            W = torch.where(D < self.max_dist, D, torch.zeros_like(D)).cpu().numpy().astype(np.float64)
+            np.fill_diagonal(W, 0.0)
+            sp_dist, pred = shortest_path(W, method="D", directed=True, return_predecessors=True)
+            rm.update(edges=torch.nonzero(torch.as_tensor(W) > 0),
+                      sp=torch.as_tensor(sp_dist, dtype=torch.float32, device=self.context.device), pred=pred)
+        return True
 
     def planner_data(self) -> PlannerData:
-        if self._roadmap is None:
+        if self._roadmap is None or self._roadmap["sp"] is None:
             return super().planner_data()
         return PlannerData(self._roadmap["nodes"].clone(), self._roadmap["edges"].clone())
 
@@ -104,7 +123,13 @@ class BufferPRM(Planner):
         start, goal = self._check_query(start, goal)
         t0 = time.perf_counter()
         self.dist.reset_stats()
-        self._build()
+        clock = BudgetClock(budget)
+        stats = self.dist.stats
+        if not self._build(clock, rng):  # the budget ended first: no plan yet, the roadmap waits half-built
+            stats.iterations, stats.nodes = clock.iterations, self._roadmap["rows"]
+            stats.wall_time = time.perf_counter() - t0
+            return PlanResult(Status.FAILED, goal.unsqueeze(0), self.layer, float("inf"), stats, {"goal": goal, "to_goal": None})
+        clock.tick()  # the query itself
         rm = self._roadmap
         L = self.layer
         d_start = self._masked(self._steps(self.dist.from_one(L, start, self._targets(rm["nodes"]))))  # start -> node
@@ -115,7 +140,7 @@ class BufferPRM(Planner):
         first = int(torch.argmin(total))
         query = {"goal": goal, "to_goal": to_goal}
         stats = self.dist.stats
-        stats.nodes = rm["nodes"].shape[0]
+        stats.nodes, stats.iterations = rm["nodes"].shape[0], clock.iterations
         if direct < self.max_dist and direct <= float(total[first]):
             status, waypoints, cost = Status.EXACT, goal.unsqueeze(0), direct
         elif bool(torch.isfinite(total[first])):
@@ -147,6 +172,8 @@ class BufferPRM(Planner):
         """Closed-loop choice from ``state``: the goal if in reach, else the node in reach that
         minimises ``d(state, w) + path(w, goal)``; the next planned waypoint if none is in reach."""
         rm, L, goal = self._roadmap, self.layer, plan.query["goal"]
+        if plan.query.get("to_goal") is None:  # no roadmap yet (the budget ended while building it)
+            return goal
         d_goal = float(self._steps(self.dist(L, state.unsqueeze(0), self._targets(goal).unsqueeze(0)))[0])
         if d_goal < self.max_dist:
             return goal

@@ -27,6 +27,7 @@ deterministic nearest-node choice then proposes the same rejected sample over an
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import torch
 
@@ -34,6 +35,19 @@ from envs.spaces import reached
 from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
 from planners.tree import Tree
+
+
+@dataclass
+class RRTQuery:
+    """One solve's state, passed explicitly through Algorithms 1-4 (nothing of a query lives on the planner)."""
+
+    goal: torch.Tensor
+    rng: torch.Generator
+    clock: BudgetClock
+    tree: Tree
+    goal_dist: torch.Tensor  # cache: the top layer's distance from each node to the query goal
+    found: int = -1  # the node that reached the goal
+    rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
 
 
 class HACRRT(Planner):
@@ -71,7 +85,7 @@ class HACRRT(Planner):
             raise ValueError(f"waypoint_steps must be >= 1 or null, got {waypoint_steps}")
         self.execute_layer, self.waypoint_steps = execute_layer, waypoint_steps
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
-        self.tree: Tree | None = None
+        self.last_query: RRTQuery | None = None
 
     def setup(self, context) -> HACRRT:
         super().setup(context)
@@ -101,13 +115,26 @@ class HACRRT(Planner):
         return self
 
     def clear_query(self) -> None:
-        self.tree = None
+        self.last_query: RRTQuery | None = None
+
+    @property
+    def tree(self) -> Tree | None:
+        """The last query's tree (None after ``clear_query``)."""
+        return self.last_query.tree if self.last_query is not None else None
 
     def planner_data(self) -> PlannerData:
-        if self.tree is None:
+        q = self.last_query
+        if q is None:
             return super().planner_data()
-        rejected = torch.stack(self._rejected) if self._rejected else torch.zeros(0, self.tree.nodes.shape[1])
-        return PlannerData(self.tree.nodes.clone(), self.tree.edges(), rejected)
+        rejected = torch.stack(q.rejected) if q.rejected else torch.zeros(0, q.tree.nodes.shape[1])
+        return PlannerData(q.tree.nodes.clone(), q.tree.edges(), rejected)
+
+    def new_query(self, start: torch.Tensor, goal: torch.Tensor, budget: Budget, rng: torch.Generator) -> RRTQuery:
+        """A query's state: a tree holding only the root, ``f_{S->G}(start)``."""
+        sp, dev = self.context.spaces, self.context.device
+        tree = Tree(sp.goal.dim, sp.state.dim, dev)
+        tree.add(sp.f_state_to_goal(start), start, -1, 0.0)
+        return RRTQuery(goal, rng, BudgetClock(budget), tree, torch.zeros(0, device=dev))
 
     # Algorithm 1 ----------------------------------------------------------------------------
     def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
@@ -115,50 +142,43 @@ class HACRRT(Planner):
         t0 = time.perf_counter()
         agent, sp = self.context.agent, self.context.spaces
         self.dist.reset_stats()
-        self.clear_query()
-        self.tree = Tree(sp.goal.dim, sp.state.dim, self.context.device)
-        self._rejected: list[torch.Tensor] = []
-        root = sp.f_state_to_goal(start)
-        self.tree.add(root, start, -1, 0.0)
-        self._goal, self._rng, self._clock = goal, rng, BudgetClock(budget)
-        self._goal_dist = torch.zeros(0, device=self.context.device)  # cache: top layer's distance to the query goal
-        self._found = -1
-        if bool(reached(root, goal, sp.goal_threshold)):
-            self._found = 0
-        while self._found < 0 and not self._stop():
-            self._expand(agent.k - 1, goal)
+        q = self.last_query = self.new_query(start, goal, budget, rng)
+        if bool(reached(q.tree.nodes[0], goal, sp.goal_threshold)):
+            q.found = 0
+        while q.found < 0 and not self._stop(q):
+            self._expand(q, agent.k - 1, goal)
         stats = self.dist.stats
-        stats.iterations, stats.nodes = self._clock.iterations, len(self.tree)
-        if self._found >= 0:
-            status, end = Status.EXACT, self._found
+        stats.iterations, stats.nodes = q.clock.iterations, len(q.tree)
+        if q.found >= 0:
+            status, end = Status.EXACT, q.found
         else:
-            end, _ = self.dist.nearest(agent.k - 1, self.tree.states, goal)  # flat-Q ties told apart by the layers below
+            end, _ = self.dist.nearest(agent.k - 1, q.tree.states, goal)  # flat-Q ties told apart by the layers below
             status = Status.APPROXIMATE if end > 0 else Status.FAILED
-        path = self.tree.path_to(end)
-        points = torch.cat([self.tree.nodes[path], goal.unsqueeze(0)])  # root .. end, then the goal
+        path = q.tree.path_to(end)
+        points = torch.cat([q.tree.nodes[path], goal.unsqueeze(0)])  # root .. end, then the goal
         layer = 0
         if self.smooth:
             points = self._shortcut(points)
             layer = self.smooth_layer
         if self.execute_layer is not None:
             layer = self.execute_layer
-        cost = float(self.tree.costs()[end]) if status is not Status.FAILED else float("inf")
+        cost = float(q.tree.costs()[end]) if status is not Status.FAILED else float("inf")
         stats.wall_time = time.perf_counter() - t0
         return PlanResult(status, points[1:], layer, cost, stats)
 
-    def _stop(self) -> bool:
-        return self._found >= 0 or len(self.tree) >= self.max_nodes or self._clock.exhausted()
+    def _stop(self, q: RRTQuery) -> bool:
+        return q.found >= 0 or len(q.tree) >= self.max_nodes or q.clock.exhausted()
 
     # Algorithm 2 ----------------------------------------------------------------------------
-    def _expand(self, i: int, g: torch.Tensor) -> None:
+    def _expand(self, q: RRTQuery, i: int, g: torch.Tensor) -> None:
         sp = self.context.spaces
         for _ in range(self.n_steps):
-            if self._stop():
+            if self._stop(q):
                 return
-            self._clock.tick()
-            g_star = self._select_goal(i, g)
-            j, s = self._nearest(i, g_star)
-            v, frac = self._propose(i, s, g_star)
+            q.clock.tick()
+            g_star = self._select_goal(q, i, g)
+            j, s = self._nearest(q, i, g_star)
+            v, frac, gap = self._propose(i, s, g_star)
             retries = self.interp_retries if i == 1 else 0
             for attempt in range(retries + 1):
                 if attempt:  # rejected: try half as far along the same line
@@ -168,92 +188,92 @@ class HACRRT(Planner):
                 d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
                 if d >= thr:  # the collision check
                     if i == 1:
-                        self._rejected.append(sp.f_subgoal_to_goal(v))
+                        q.rejected.append(sp.f_subgoal_to_goal(v))
                     continue
                 if i > 1:
-                    self._expand(i - 1, v)
-                elif frac * float(self._gap) > 1e-6:  # (a node already on the subgoal adds nothing)
-                    self._add(sp.f_subgoal_to_goal(v), j, d)
+                    self._expand(q, i - 1, v)
+                elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
+                    self._add(q, sp.f_subgoal_to_goal(v), j, d)
                 break
 
-    def _select_goal(self, i: int, g: torch.Tensor) -> torch.Tensor:
+    def _select_goal(self, q: RRTQuery, i: int, g: torch.Tensor) -> torch.Tensor:
         """The top layer pursues the query goal with probability ``goal_bias``; a lower layer its
         given subgoal with probability ``1 - random_goal_prob``; otherwise a uniform random goal in
         the layer's goal space (G at the top, V below)."""
         top = i == self.context.agent.k - 1
         keep = self.goal_bias if top else 1.0 - self.random_goal_prob
-        if float(torch.rand((), generator=self._rng)) < keep:
+        if float(torch.rand((), generator=q.rng)) < keep:
             return g
         box = self.context.spaces.goal if top else self.context.spaces.subgoal
-        u = torch.rand(box.dim, generator=self._rng).to(box.low.device)
+        u = torch.rand(box.dim, generator=q.rng).to(box.low.device)
         return box.low + u * (box.high - box.low)
 
     # Algorithm 3 ----------------------------------------------------------------------------
-    def _top_distances(self) -> torch.Tensor:
+    def _top_distances(self, q: RRTQuery) -> torch.Tensor:
         """Top layer's distance from every node to the query goal, computed once per node."""
-        n, have = len(self.tree), self._goal_dist.shape[0]
+        n, have = len(q.tree), q.goal_dist.shape[0]
         if have < n:
-            new = self.dist.to_many(self.context.agent.k - 1, self.tree.states[have:n], self._goal)
-            self._goal_dist = torch.cat([self._goal_dist, new])
-        return self._goal_dist
+            new = self.dist.to_many(self.context.agent.k - 1, q.tree.states[have:n], q.goal)
+            q.goal_dist = torch.cat([q.goal_dist, new])
+        return q.goal_dist
 
-    def _nearest(self, i: int, g_star: torch.Tensor) -> tuple[int, torch.Tensor]:
-        if i == self.context.agent.k - 1 and g_star is self._goal:
-            d = self._top_distances()
+    def _nearest(self, q: RRTQuery, i: int, g_star: torch.Tensor) -> tuple[int, torch.Tensor]:
+        if i == self.context.agent.k - 1 and g_star is q.goal:
+            d = self._top_distances(q)
             if self.tie_tol is None:  # Algorithm 3's loop: the first (oldest) of the nearest
                 j = int(torch.argmin(d))
             elif self.tie_tol > 1e-4:
-                j, _ = self.dist.nearest(i, self.tree.states, g_star, self.tie_tol)
+                j, _ = self.dist.nearest(i, q.tree.states, g_star, self.tie_tol)
             else:
                 j = int(torch.nonzero(d <= d.min() + 1e-4).max())  # ties: the newest node, as in LearnedDistance.nearest
         else:
-            j, _ = self.dist.nearest(i, self.tree.states, g_star, self.tie_tol)
-        return j, self.tree.states[j]
+            j, _ = self.dist.nearest(i, q.tree.states, g_star, self.tie_tol)
+        return j, q.tree.states[j]
 
     # Algorithm 4 ----------------------------------------------------------------------------
-    def _propose(self, i: int, s: torch.Tensor, g_star: torch.Tensor) -> tuple[torch.Tensor, float]:
+    def _propose(self, i: int, s: torch.Tensor, g_star: torch.Tensor) -> tuple[torch.Tensor, float, float]:
         """Layer i's subgoal from ``s`` toward ``g_star``; at layer 1 interpolated to at most
-        ``interp_dist`` (in goal space) from ``f_{S->V}(s)``. Returns the subgoal and the fraction
-        (1 above layer 1) that scales layer 0's threshold."""
+        ``interp_dist`` (in goal space) from ``f_{S->V}(s)``. Returns the subgoal, the fraction
+        (1 above layer 1) that scales layer 0's threshold, and the full proposal's distance in G
+        from the node (inf above layer 1)."""
         sp = self.context.spaces
         v = self.dist.pi(i, s.unsqueeze(0), g_star.unsqueeze(0))[0]
         if i != 1:
-            return v, 1.0
+            return v, 1.0, float("inf")
         here = sp.f_state_to_subgoal(s)
         gap = float((sp.f_subgoal_to_goal(v) - sp.f_subgoal_to_goal(here)).norm())
         frac = min(1.0, self.interp_dist / gap) if gap > 0 and self.interp_dist is not None else 1.0
         if self.interp_frac is not None:  # the seed's code: a fixed part of the way (a third)
             frac = min(frac, self.interp_frac)
-        self._gap = gap
-        return here + (v - here) * frac, frac
+        return here + (v - here) * frac, frac, gap
 
     # tree growth -----------------------------------------------------------------------------
-    def _add(self, node: torch.Tensor, parent: int, edge_cost: float) -> None:
+    def _add(self, q: RRTQuery, node: torch.Tensor, parent: int, edge_cost: float) -> None:
         sp = self.context.spaces
-        if bool(((self.tree.nodes - node).abs().amax(-1) < 1e-4).any()):
+        if bool(((q.tree.nodes - node).abs().amax(-1) < 1e-4).any()):
             return  # already in the tree
         state = sp.f_goal_to_state(node)
         if self.rewire:
-            parent, edge_cost = self._best_parent(state, node, parent, edge_cost)
-        j = self.tree.add(node, state, parent, edge_cost)
+            parent, edge_cost = self._best_parent(q.tree, state, node, parent, edge_cost)
+        j = q.tree.add(node, state, parent, edge_cost)
         if self.rewire:
-            self._rewire(j)
-        if bool(reached(node, self._goal, sp.goal_threshold)):
-            self._found = j
+            self._rewire(q.tree, j)
+        if bool(reached(node, q.goal, sp.goal_threshold)):
+            q.found = j
 
-    def _best_parent(self, state, node, parent, edge_cost) -> tuple[int, float]:
+    def _best_parent(self, tree: Tree, state, node, parent, edge_cost) -> tuple[int, float]:
         """RRT*: among the nodes that reach ``node`` (layer 0's unscaled check), the cheapest parent."""
         v = self.context.spaces.f_goal_to_subgoal(node)
-        d = self.dist.to_many(0, self.tree.states, v)
-        total = torch.where(d < self.thresholds[0], self.tree.costs() + d, torch.full_like(d, float("inf")))
+        d = self.dist.to_many(0, tree.states, v)
+        total = torch.where(d < self.thresholds[0], tree.costs() + d, torch.full_like(d, float("inf")))
         best = int(torch.argmin(total))
         if bool(torch.isfinite(total[best])):
             return best, float(d[best])
         return parent, edge_cost
 
-    def _rewire(self, j: int) -> None:
+    def _rewire(self, tree: Tree, j: int) -> None:
         """RRT*: nodes that the new node ``j`` reaches more cheaply than their current path take ``j`` as parent."""
-        sp, tree = self.context.spaces, self.tree
+        sp = self.context.spaces
         goals = sp.f_goal_to_subgoal(tree.nodes)
         d = self.dist.from_one(0, tree.states[j], goals)
         cost = tree.costs()

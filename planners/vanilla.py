@@ -18,4 +18,5 @@ class VanillaHAC(Planner):
         t0 = time.perf_counter()
         start, goal = self._check_query(start, goal)
         k = self.context.agent.k
-        return PlanResult(Status.EXACT, goal.unsqueeze(0), k - 1, 0.0, PlanStats(wall_time=time.perf_counter() - t0))
+        # no search: one iteration (handing the goal to the top layer) fits any budget, and no draw from rng
+        return PlanResult(Status.EXACT, goal.unsqueeze(0), k - 1, 0.0, PlanStats(wall_time=time.perf_counter() - t0, iterations=1))

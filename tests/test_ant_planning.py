@@ -72,11 +72,11 @@ def test_rrt_interpolates_in_metres(ant_world):
     for kw, expect in (({"interp_dist": 0.5}, 0.5), ({"interp_dist": None, "interp_frac": 0.333}, None)):
         rrt = PLANNERS["rrt"](**kw).setup(ctx)
         rrt.dist.reset_stats()
-        v, frac = rrt._propose(1, s, g)
+        v, frac, gap = rrt._propose(1, s, g)
         full = float((agent.pi(1, s[None], g[None])[0, :2] - s[:2]).norm())
         step = float((v[:2] - s[:2]).norm())
         assert step == pytest.approx(expect if expect is not None else full * 0.333, rel=1e-3)
-        assert frac == pytest.approx(step / full, rel=1e-3)
+        assert frac == pytest.approx(step / full, rel=1e-3) and gap == pytest.approx(full, rel=1e-3)
 
 
 def test_oracle_refuses_to_execute_on_the_ant(conf_dir, tmp_path):

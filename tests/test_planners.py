@@ -117,32 +117,56 @@ def test_roadmap_is_rebuilt_when_the_buffer_changes():
     assert prm._roadmap is not built
 
 
-def test_same_seed_same_plan():
+@pytest.mark.parametrize("name", ["vanilla", "rrt", "prm"])
+def test_same_seed_same_plan(name):
     starts, goals = _pairs(1, 1)
-    a = _planner("rrt", 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
-    b = _planner("rrt", 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
-    assert torch.equal(a.waypoints, b.waypoints)
+    a = _planner(name, 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
+    b = _planner(name, 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
+    assert torch.equal(a.waypoints, b.waypoints) and a.cost == b.cost and a.status == b.status
 
 
-def test_budgets_are_respected(monkeypatch):
+def test_the_prm_draws_its_nodes_from_the_solve_rng():
     starts, goals = _pairs(1, 1)
-    rrt = _planner("rrt", 1, goal_bias=0.0, random_goal_prob=1.0)  # wanders: never done by luck in 7 steps
-    plan = rrt.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=7), rng=torch.Generator())
-    assert plan.stats.iterations == 7
-    assert plan.status is not Status.EXACT
+    nodes = []
+    for seed in (5, 5, 6):
+        prm = _planner("prm", 1, n_nodes=100)
+        prm.solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(seed))
+        nodes.append(prm.planner_data().nodes)
+    assert torch.equal(nodes[0], nodes[1]) and not torch.equal(nodes[0], nodes[2])
+
+
+class _Clock:
+    """A clock that moves 10 ms each time it is read: a 50 ms budget ends after 5 readings."""
+
+    now = 0.0
+
+    @classmethod
+    def perf_counter(cls):
+        cls.now += 0.01
+        return cls.now
+
+
+@pytest.mark.parametrize("name, extra", [("vanilla", {}), ("rrt", {"goal_bias": 0.0, "random_goal_prob": 1.0}),
+                                         ("prm", {"n_nodes": 300, "pairs_per_iteration": 3000})])
+def test_every_planner_stops_at_its_budget(name, extra, monkeypatch):
+    """7 iterations, or 50 ms on a fake clock: no planner searches past either (the RRT wanders and
+    the PRM's roadmap needs 30 iterations, so neither is done by luck)."""
     import planners.base
 
-    class Clock:  # a clock that moves 10 ms each time it is read: the budget ends after 5 readings
-        now = 0.0
+    starts, goals = _pairs(1, 1)
+    plan = _planner(name, 1, **extra).solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=7),
+                                            rng=torch.Generator())
+    assert 1 <= plan.stats.iterations <= 7
+    if name != "vanilla":
+        assert plan.stats.iterations == 7 and plan.status is not Status.EXACT
+    monkeypatch.setattr(planners.base, "time", _Clock)
+    plan = _planner(name, 1, **extra).solve(starts[0], goals[0], budget=Budget(max_time=0.05), rng=torch.Generator())
+    assert 1 <= plan.stats.iterations <= 5
+    if name != "vanilla":
+        assert plan.status is not Status.EXACT
 
-        @classmethod
-        def perf_counter(cls):
-            cls.now += 0.01
-            return cls.now
 
-    monkeypatch.setattr(planners.base, "time", Clock)
-    plan = rrt.solve(starts[0], goals[0], budget=Budget(max_time=0.05), rng=torch.Generator())
-    assert 1 <= plan.stats.iterations <= 5 and plan.status is not Status.EXACT  # stopped by the clock
+def test_a_budget_needs_a_limit():
     with pytest.raises(ValueError, match="max_time or max_iterations"):
         Budget(max_time=None, max_iterations=None)
 

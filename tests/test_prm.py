@@ -13,7 +13,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs.four_rooms import PointMazeEnv
 from hac import keys
-from planners.base import Budget, PlanningContext, Status
+from planners.base import Budget, BudgetClock, PlanningContext, Status
 from planners.prm import BufferPRM
 from tests.helpers import plane_agent
 
@@ -37,7 +37,7 @@ def _order(prm) -> list[int]:
 
 
 def test_edges_join_exactly_the_adjacent_nodes_and_shortest_paths_count_actions(prm):
-    prm._build()
+    assert prm._build(BudgetClock(Budget(max_time=None, max_iterations=10)), torch.Generator())
     order = _order(prm)
     edges = {(order[u], order[w]) for u, w in prm.planner_data().edges.tolist()}
     assert edges == {(a, b) for a in range(5) for b in range(5) if abs(a - b) == 1}
@@ -61,3 +61,13 @@ def test_a_goal_within_reach_is_planned_directly(prm):
     plan = prm.solve(torch.tensor([2.5, 0.5]), torch.tensor([2.5, 3.0]),
                      budget=Budget(max_time=None, max_iterations=10), rng=torch.Generator())
     assert plan.waypoints.tolist() == [[2.5, 3.0]] and plan.cost == pytest.approx(3.5)  # d 2.5 + 1
+
+
+def test_the_roadmap_is_built_under_the_budget_and_finished_by_later_solves(prm):
+    prm.pairs_per_iteration = 5  # one distance row per iteration: 5 iterations build the roadmap
+    start, goal = torch.tensor([2.5, 0.5]), torch.tensor([2.5, 8.5])
+    plan = prm.solve(start, goal, budget=Budget(max_time=None, max_iterations=3), rng=torch.Generator())
+    assert plan.status == Status.FAILED and plan.stats.iterations == 3 and prm._roadmap["rows"] == 3
+    plan = prm.solve(start, goal, budget=Budget(max_time=None, max_iterations=3), rng=torch.Generator())
+    assert plan.status == Status.EXACT and plan.stats.iterations == 3  # 2 rows left, then the query
+    assert plan.cost == pytest.approx(12.0)

@@ -19,10 +19,8 @@ def _rrt(agent, **kw):
 
 
 def _start(rrt, goal):
-    """Put the planner in the state ``solve`` starts from (for testing single steps)."""
-    rrt._goal, rrt._rng = goal, torch.Generator().manual_seed(0)
-    rrt.tree = Tree(2, 2, "cpu")
-    rrt._goal_dist = torch.zeros(0)
+    """The query state ``solve`` starts from (for testing single steps)."""
+    return rrt.new_query(torch.tensor([1.5, 1.5]), goal, BUDGET, torch.Generator().manual_seed(0))
 
 
 def test_goal_bias_and_random_goal_probability():
@@ -30,13 +28,13 @@ def test_goal_bias_and_random_goal_probability():
     g = torch.tensor([9.5, 9.5])
     for bias in (0.0, 0.3, 1.0):
         rrt = _rrt(agent, goal_bias=bias, random_goal_prob=0.25)
-        _start(rrt, g)
-        top = [rrt._select_goal(2, g) for _ in range(2000)]
+        q = _start(rrt, g)
+        top = [rrt._select_goal(q, 2, g) for _ in range(2000)]
         frac = sum(x is g for x in top) / 2000
         assert abs(frac - bias) < 0.04
         others = torch.stack([x for x in top if x is not g] or [g])
         assert bool(((others >= 0) & (others <= 11)).all())  # uniform in G's bounds
-        low = [rrt._select_goal(1, g) for _ in range(2000)]
+        low = [rrt._select_goal(q, 1, g) for _ in range(2000)]
         assert abs(sum(x is not g for x in low) / 2000 - 0.25) < 0.04
 
 
@@ -74,10 +72,9 @@ def test_layer1_interpolates_and_scales_layer0_threshold():
     s = torch.tensor([1.5, 1.5])
     agent = plane_agent(2, 5, ENV, q0=lambda s, g, a: torch.full(s.shape[:-1], -1.0))  # layer 0: always 1 away
     rrt = _rrt(agent, interp_dist=1.0, thresholds=3.0, goal_bias=1.0, random_goal_prob=0.0)
-    _start(rrt, g)
-    v, frac = rrt._propose(1, s, g)  # layer 1 proposes s + 5 toward g: interpolated to 1 away
+    v, frac, gap = rrt._propose(1, s, g)  # layer 1 proposes s + 5 toward g: interpolated to 1 away
     assert torch.allclose(v, torch.tensor([2.5, 1.5]))
-    assert frac == pytest.approx(0.2)
+    assert frac == pytest.approx(0.2) and gap == pytest.approx(5.0)
     # threshold 3 x 0.2 = 0.6 < 1: every sample is rejected, the tree never grows
     plan = rrt.solve(s, g, budget=Budget(max_time=None, max_iterations=50), rng=torch.Generator())
     assert plan.status is Status.FAILED and plan.stats.nodes == 1

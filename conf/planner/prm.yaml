@@ -5,4 +5,4 @@ n_nodes: 1000
 max_dist: 4.0           # in the layer's own actions to go (1 - Q; Q is bounded to [-H, 0])
 layer: 0                # whose buffer, distance and execution
 ensemble_reduce: min    # pessimistic over a critic ensemble
-seed: 0                 # which buffer states become nodes
+pairs_per_iteration: 65536  # roadmap distances per budget iteration (its nodes are drawn with evaluate's seed)
