@@ -18,7 +18,7 @@ def main(cfg: DictConfig) -> float:
     from hac.config import validate_evaluation
 
     def evaluate(cfg, out_dir):
-        from planners.experiment import evaluate_from_config  # the heavy imports, once the config checks out
+        from analysis.evaluate_run import evaluate_from_config  # the heavy imports, once the config checks out
 
         return evaluate_from_config(cfg, out_dir)
 

@@ -13,7 +13,7 @@ def main(cfg: DictConfig) -> float:
     from hac.config import validate
 
     def train(cfg, out_dir):
-        from hac.experiment import train_from_config  # the heavy imports, once the config checks out
+        from analysis.train_run import train_from_config  # the heavy imports, once the config checks out
 
         return train_from_config(cfg, out_dir)
 

@@ -14,7 +14,7 @@ import argparse
 from collections import defaultdict
 from pathlib import Path
 
-from analysis.sweep_tracking import PARENT_FILE
+PARENT_FILE = "mlflow_parent_run.txt"  # in a tracked sweep's folder: the parent run's id
 
 EVAL_COLUMNS = (("success_rate", "success"), ("success_ci95_low", "ci low"), ("success_ci95_high", "ci high"),
                 ("plan_time_median_s", "plan time median (s)"), ("plan_time_p90_s", "plan time p90 (s)"),

@@ -17,9 +17,10 @@ from pathlib import Path
 
 from hydra.experimental.callback import Callback
 
+from analysis.sweep import PARENT_FILE
+
 PARENT_ENV = "HAC_RRT_PARENT_RUN"
 PARENT_EXPERIMENT_ENV = "HAC_RRT_PARENT_EXPERIMENT"
-PARENT_FILE = "mlflow_parent_run.txt"
 
 
 def job_sweep_info() -> dict | None:

@@ -6,7 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from analysis.qmap import QMapProbe, qmap_figure
+import torch
+from omegaconf import DictConfig
+
+from analysis.qmap_probe import QMapProbe, default_qmap_goal, qmap_figure
 from analysis.rerun_viz import RerunRecorder
 
 
@@ -45,3 +48,17 @@ class TrainingViz:
             q, corr = self._last
             png = qmap_figure(q, self.probe.geodesic, self.probe.goal_cells, self.H, self.probe.per_cell, self.out_dir / "qmaps.png", corr)
             tracker.log_artifact(png)
+
+
+def make_training_viz(cfg: DictConfig, env, out_dir, run_id: str | None):
+    """``viz=rerun``: the training run's recording (``<out_dir>/recording.rrd``); ``viz=none``: None."""
+    v = cfg.viz
+    if v.backend == "none":
+        return None
+    if v.backend != "rerun":
+        raise ValueError(f"viz.backend must be 'rerun' or 'none', got {v.backend!r}")
+    goal = torch.tensor(list(v.goal), dtype=torch.float32) if v.goal is not None else default_qmap_goal(env)
+    probe = QMapProbe(env.walls, goal, env.geodesic, v.per_cell, env.to_cells, env.from_cells)
+    rec = RerunRecorder(f"{out_dir}/recording.rrd", env.walls, int(cfg.layers), int(cfg.agent.H), v.per_cell, recording_id=run_id,
+                        to_cells=env.to_cells, walls_3d=env.wall_boxes() if hasattr(env, "wall_boxes") else None)
+    return TrainingViz(rec, probe, int(cfg.agent.H), out_dir, v.every, int(v.get("test_episodes", 0)))

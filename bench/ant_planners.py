@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 from analysis.compare import table  # noqa: E402
-from planners.experiment import evaluate_from_config  # noqa: E402
+from analysis.evaluate_run import evaluate_from_config  # noqa: E402
 
 SETTINGS = {
     "vanilla": ["planner=vanilla"],

@@ -24,9 +24,9 @@ import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from envs.four_rooms import PointMazeEnv  # noqa: E402
-from envs.oracle import OracleAgent  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.factory import make_agent, make_env  # noqa: E402
+from hac.oracle import OracleAgent  # noqa: E402
 from planners import PLANNERS  # noqa: E402
 from planners.base import Budget, PlanningContext  # noqa: E402
 from planners.distance import LearnedDistance  # noqa: E402

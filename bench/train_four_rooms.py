@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from hac.experiment import train_from_config  # noqa: E402
+from analysis.train_run import train_from_config  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 

@@ -18,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 
 from hydra import compose, initialize_config_dir  # noqa: E402
 
-from hac.experiment import train_from_config  # noqa: E402
+from analysis.train_run import train_from_config  # noqa: E402
 
 
 def main() -> None:

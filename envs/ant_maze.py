@@ -26,11 +26,11 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from envs import keys
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import is_free, parse_maze, room_labels, room_of
 from envs.names import PAIRS
 from envs.spaces import AntSpaces, Box, reached
-from hac import keys
 
 CELL = 4.0  # AntMaze's cell size (m); its constructor fixes it, our model takes any (``cell``)
 WALL_HEIGHT = 0.5  # AntMaze's maze_height (in cells)

@@ -15,10 +15,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from envs import keys
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import MAZES, is_free, move, padded_walls, parse_maze, room_labels, room_of, sample_free
 from envs.spaces import Box, PointMazeSpaces, reached
-from hac import keys
 
 
 class PointMazeEnv(EnvBase):

@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from envs import keys
 from envs.grid_maze import MAZES, move, parse_maze, sample_free
-from hac import keys
 
 
 class PointMazeGymEnv(gym.Env):

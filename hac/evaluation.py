@@ -7,7 +7,7 @@ from typing import NamedTuple
 import torch
 from torchrl.envs.utils import step_mdp
 
-from hac import keys
+from envs import keys
 from hac.policy import HierarchicalPolicy
 
 

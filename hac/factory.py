@@ -166,30 +166,3 @@ def _evaluator_setup(plain: dict, num_envs: int, seed: int):
     env = make_env(cfg, num_envs, seed, test=True)
     policy = make_policy(cfg, make_agent(cfg, env.spaces, seed), seed)
     return policy, with_policy_state(env, policy)
-
-
-def default_qmap_goal(env) -> torch.Tensor:
-    """A fixed Q-map goal: the centre of the free cell farthest (geodesic) from the first free cell."""
-    from envs.grid_maze import free_cells
-
-    centres = env.from_cells(free_cells(env.walls.cpu()).float() + 0.5)
-    d = env.geodesic(centres[:1].expand_as(centres), centres)
-    return centres[int(torch.argmax(torch.where(torch.isfinite(d), d, -1.0)))]
-
-
-def make_training_viz(cfg: DictConfig, env, out_dir, run_id: str | None):
-    """``viz=rerun``: the training run's recording (``<out_dir>/recording.rrd``); ``viz=none``: None."""
-    v = cfg.viz
-    if v.backend == "none":
-        return None
-    if v.backend != "rerun":
-        raise ValueError(f"viz.backend must be 'rerun' or 'none', got {v.backend!r}")
-    from analysis.qmap import QMapProbe
-    from analysis.rerun_viz import RerunRecorder
-    from analysis.training_viz import TrainingViz
-
-    goal = torch.tensor(list(v.goal), dtype=torch.float32) if v.goal is not None else default_qmap_goal(env)
-    probe = QMapProbe(env.walls, goal, env.geodesic, v.per_cell, env.to_cells, env.from_cells)
-    rec = RerunRecorder(f"{out_dir}/recording.rrd", env.walls, int(cfg.layers), int(cfg.agent.H), v.per_cell, recording_id=run_id,
-                        to_cells=env.to_cells, walls_3d=env.wall_boxes() if hasattr(env, "wall_boxes") else None)
-    return TrainingViz(rec, probe, int(cfg.agent.H), out_dir, v.every, int(v.get("test_episodes", 0)))

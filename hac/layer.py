@@ -9,8 +9,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from envs.keys import TRANSITION_KEYS
 from envs.spaces import Box
-from hac.keys import TRANSITION_KEYS
 from hac.loss import LossConfig, actor_loss, critic_loss
 from hac.networks import Actor, BoundedCritic
 

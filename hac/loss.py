@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import torch
 
-from hac import keys
+from envs import keys
 
 
 class LossConfig(NamedTuple):

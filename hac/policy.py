@@ -18,8 +18,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Composite, Unbounded
 
+from envs import keys
 from envs.spaces import reached
-from hac import keys
 from hac.agent import HACAgent
 
 

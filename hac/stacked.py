@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from hac import keys
+from envs import keys
 from hac.layer import HACLayer
 from hac.loss import bellman_target
 

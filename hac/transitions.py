@@ -28,8 +28,8 @@ from typing import NamedTuple
 import torch
 from tensordict import TensorDict
 
+from envs import keys
 from envs.spaces import reached
-from hac import keys
 
 
 class HindsightGoals(NamedTuple):

@@ -22,8 +22,8 @@ import torch
 from torchrl.envs.utils import step_mdp
 from tqdm.auto import tqdm
 
+from envs import keys
 from envs.spaces import reached
-from hac import keys
 from hac.policy import HierarchicalPolicy
 from planners.base import Budget, Planner, PlanResult
 from planners.outcomes import StillClock, classify

@@ -23,8 +23,8 @@ import numpy as np
 import torch
 from scipy.sparse.csgraph import shortest_path
 
+from envs import keys
 from envs.spaces import reached
-from hac import keys
 from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
 

@@ -8,10 +8,11 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.envs.utils import check_env_specs
 
+from analysis.train_run import train_from_config
+from envs import keys
 from envs.ant_maze import ANT_FOUR_ROOMS, CELL, AntMazeEnv, flipped
-from hac import horizon_for, keys
+from hac import horizon_for
 from hac.checkpoint import load_checkpoint
-from hac.experiment import train_from_config
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +156,7 @@ def test_partial_reset_touches_only_masked_envs(env):
 
 
 def test_ant_qmap_is_the_critic_over_the_maze_in_metres(env, conf_dir):
-    from analysis.qmap import QMapProbe, grid_points
+    from analysis.qmap_probe import QMapProbe, grid_points
     from hac.factory import make_agent
 
     with initialize_config_dir(conf_dir, version_base="1.3"):

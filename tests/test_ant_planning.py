@@ -8,7 +8,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from envs.ant_maze import AntMazeEnv
-from envs.oracle import OracleAgent
+from hac.oracle import OracleAgent
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext, Status
 from planners.distance import LearnedDistance
@@ -80,7 +80,7 @@ def test_rrt_interpolates_in_metres(ant_world):
 
 
 def test_oracle_refuses_to_execute_on_the_ant(conf_dir, tmp_path):
-    from planners.experiment import EvalConfigError, evaluate_from_config
+    from analysis.evaluate_run import EvalConfigError, evaluate_from_config
 
     with initialize_config_dir(conf_dir, version_base="1.3"):
         cfg = compose("evaluate", overrides=["logger=none", "agent=oracle", "env=ant", "episodes=1", "progress=false"])
@@ -97,7 +97,7 @@ TINY = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50
 def tiny_ant(tmp_path_factory):
     from pathlib import Path
 
-    from hac.experiment import train_from_config
+    from analysis.train_run import train_from_config
 
     conf_dir = str(Path(__file__).resolve().parents[1] / "conf")
     with initialize_config_dir(conf_dir, version_base="1.3"):
@@ -112,7 +112,7 @@ PLANS = {"vanilla": [], "rrt": ["budget.max_time=0.2"], "rrt_paper": ["budget.ma
 
 @pytest.mark.parametrize("label", list(PLANS))
 def test_a_trained_ant_goes_through_every_planner_and_the_executor(tiny_ant, tmp_path, label):
-    from planners.experiment import evaluate_from_config
+    from analysis.evaluate_run import evaluate_from_config
 
     conf_dir, ckpt = tiny_ant
     planner = label if label in ("vanilla", "rrt", "rrt_paper", "prm") else "rrt"
@@ -138,7 +138,7 @@ def test_a_trained_ant_goes_through_every_planner_and_the_executor(tiny_ant, tmp
 def test_an_ant_evaluation_recording_shows_the_maze_top_down_and_the_torso_in_3d(tiny_ant, tmp_path):
     from rerun.chunk import RrdReader
 
-    from planners.experiment import evaluate_from_config
+    from analysis.evaluate_run import evaluate_from_config
 
     conf_dir, ckpt = tiny_ant
     with initialize_config_dir(conf_dir, version_base="1.3"):

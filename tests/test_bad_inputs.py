@@ -20,7 +20,7 @@ NO_CUDA = not torch.cuda.is_available()
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     """Files a user might give by mistake, and a real checkpoint of a 2-layer point-maze run."""
-    from hac.experiment import train_from_config
+    from analysis.train_run import train_from_config
 
     d = tmp_path_factory.mktemp("bad")
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
@@ -97,8 +97,8 @@ EVALUATE = [
 
 
 def _run(files, config, overrides, tmp_path, capsys):
-    from hac.experiment import train_from_config
-    from planners.experiment import evaluate_from_config
+    from analysis.evaluate_run import evaluate_from_config
+    from analysis.train_run import train_from_config
 
     overrides = [o.format(**files) for o in overrides]
     base = ["debug=ci"] if config == "train" else ["logger=none", "progress=false", "episodes=2"]
@@ -151,7 +151,7 @@ def test_a_disconnected_maze_is_refused_before_training(tmp_path):
 
 
 def test_a_budget_that_is_not_whole_batches_says_it_is_rounded(tmp_path, capsys):
-    from hac.experiment import train_from_config
+    from analysis.train_run import train_from_config
 
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=["debug=ci", "layers=2", "train.total_steps=310", "train.num_envs=2",

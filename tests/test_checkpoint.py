@@ -2,8 +2,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from analysis.train_run import train_from_config
 from hac.checkpoint import load_checkpoint, save_checkpoint
-from hac.experiment import train_from_config
 
 TINY = ["debug=ci", "layers=2", "train.total_steps=1000", "train.num_envs=4", "train.learning_starts=200",
         "train.eval_every=500", "train.checkpoint_every=500", "train.eval_episodes=4", "agent.batch_size=32"]

@@ -6,9 +6,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from hac import keys
+from analysis.train_run import train_from_config
+from envs import keys
 from hac.checkpoint import load_checkpoint
-from hac.experiment import train_from_config
 from hac.factory import make_agent, make_collector_factory, make_env, make_policy
 
 QUIET = ["debug=ci", "layers=2", "train.num_envs=4", "train.steps_per_batch=10", "train.collector=async",

@@ -4,9 +4,9 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
+from envs import keys
 from envs.four_rooms import PointMazeEnv
 from envs.grid_maze import is_free
-from hac import keys
 
 
 @pytest.mark.parametrize("resize", [1, 5])

@@ -6,9 +6,9 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from analysis.compare import load_reports, plot_success_by_distance, table
+from analysis.evaluate_run import EvalConfigError, evaluate_from_config
+from analysis.train_run import train_from_config
 from hac.errors import ConfigError
-from hac.experiment import train_from_config
-from planners.experiment import EvalConfigError, evaluate_from_config
 
 SMALL = {"prm": ["planner.n_nodes=120", "planner.max_dist=4.0"], "rrt": ["budget.max_time=null", "budget.max_iterations=2000"],
          "vanilla": []}

@@ -90,7 +90,7 @@ def test_kill_9_leaves_no_orphans_no_lost_metrics_and_the_next_run_closes_the_de
 
     from hydra import compose, initialize_config_dir
 
-    from hac.experiment import train_from_config
+    from analysis.train_run import train_from_config
 
     # the resume: the dead run is reopened, its curve in the store completed from the checkpoint; as if
     # the points had been lost (a store restored from an older copy), drop them from the store first

@@ -4,8 +4,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from envs import keys
 from envs.four_rooms import PointMazeEnv
-from hac import keys
 from hac.loss import LossConfig, bellman_target, critic_loss
 from hac.networks import BoundedCritic
 from tests.helpers import make_agent

@@ -5,7 +5,7 @@ import torch
 from envs.four_rooms import PointMazeEnv
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import is_free, move
-from envs.oracle import OracleAgent
+from hac.oracle import OracleAgent
 
 
 def _oracle(k=3, H=5, rf=1):

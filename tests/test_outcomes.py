@@ -109,7 +109,7 @@ def test_a_stuck_agent_is_replanned_from_where_it_stands():
 def test_waypoints_restart_the_hierarchy_only_when_told(monkeypatch):
     """``reset_on_waypoint=True`` restarts the executing layers at every new waypoint; False only at
     the episode's start (and re-plans). Both walk the oracle through two waypoints to the goal."""
-    from envs.oracle import OracleAgent
+    from hac.oracle import OracleAgent
 
     env = PointMazeEnv(num_envs=1, seed=0)
     agent = OracleAgent(env, 3, 5, buffer_states=0)

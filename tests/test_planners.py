@@ -5,8 +5,8 @@ import torch
 
 from envs.four_rooms import PointMazeEnv
 from envs.grid_maze import is_free
-from envs.oracle import OracleAgent
 from hac.factory import with_policy_state
+from hac.oracle import OracleAgent
 from hac.policy import HierarchicalPolicy
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext, Status

@@ -11,8 +11,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from envs import keys
 from envs.four_rooms import PointMazeEnv
-from hac import keys
 from planners.base import Budget, BudgetClock, PlanningContext, Status
 from planners.prm import BufferPRM
 from tests.helpers import plane_agent

@@ -10,8 +10,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDictBase
 
+from analysis.train_run import build_trainer, train_from_config
 from hac.checkpoint import load_checkpoint
-from hac.experiment import build_trainer, train_from_config
 
 POINT = ["debug=ci", "layers=2", "train.num_envs=4", "train.learning_starts=200", "train.eval_every=500",
          "train.checkpoint_every=500", "train.eval_episodes=4", "agent.batch_size=32"]

@@ -6,8 +6,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from envs import keys
 from envs.four_rooms import PointMazeEnv
-from hac import keys
 from hac.agent import HACAgent
 from hac.layer import HACLayer
 from hac.loss import LossConfig

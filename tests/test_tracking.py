@@ -1,7 +1,7 @@
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
-from hac.experiment import train_from_config
+from analysis.train_run import train_from_config
 
 TINY = ["debug=ci", "layers=2", "train.total_steps=600", "train.num_envs=4", "train.learning_starts=200",
         "train.eval_every=300", "train.eval_episodes=4", "agent.batch_size=32", "logger=mlflow", "logger.backend=mlflow"]

@@ -9,7 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hac import keys
+from envs import keys
 from hac.transitions import (
     HindsightGoals,
     hindsight_action_transitions,

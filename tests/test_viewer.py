@@ -9,8 +9,8 @@ import matplotlib.image as mpimg
 import pytest
 from hydra import compose, initialize_config_dir
 
+from analysis.train_run import train_from_config
 from analysis.viewer_check import NO_ADAPTER, main
-from hac.experiment import train_from_config
 
 
 def test_training_recording_opens_in_the_viewer_with_its_layout(conf_dir, tmp_path, monkeypatch):

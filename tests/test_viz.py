@@ -8,11 +8,11 @@ import torch
 from hydra import compose, initialize_config_dir
 from rerun.chunk import RrdReader
 
-from analysis.qmap import QMapProbe, grid_points, rank_correlation
+from analysis.qmap_probe import QMapProbe, grid_points, rank_correlation
 from analysis.rerun_viz import RerunRecorder
+from analysis.train_run import train_from_config
 from envs.four_rooms import PointMazeEnv
-from envs.oracle import OracleAgent
-from hac.experiment import train_from_config
+from hac.oracle import OracleAgent
 from planners.base import Budget, PlanningContext
 from planners.rrt import HACRRT
 from tests.helpers import make_agent
@@ -142,7 +142,7 @@ def test_viz_none_writes_no_recording(conf_dir, tmp_path):
 def test_evaluation_with_viz_rerun_records_every_episode(conf_dir, tmp_path):
     from mlflow.tracking import MlflowClient
 
-    from planners.experiment import evaluate_from_config
+    from analysis.evaluate_run import evaluate_from_config
 
     uri = f"sqlite:///{tmp_path / 'm.db'}"
     with initialize_config_dir(conf_dir, version_base="1.3"):

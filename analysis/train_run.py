@@ -10,6 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
+from analysis.training_viz import make_training_viz
 from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate
 from hac.errors import ConfigError
@@ -22,7 +23,6 @@ from hac.factory import (
     make_evaluator,
     make_hindsight_goals,
     make_policy,
-    make_training_viz,
     updates_per_layer,
     with_policy_state,
 )

@@ -32,10 +32,10 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from envs import keys
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import move
 from envs.spaces import reached
-from hac import keys
 from hac.agent import HACAgent
 
 

@@ -11,12 +11,12 @@ from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
-from envs.oracle import OracleAgent
 from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate_evaluation
 from hac.errors import ConfigError
 from hac.evaluation import make_test_pairs
 from hac.factory import episode_limit, make_agent, make_env, with_policy_state
+from hac.oracle import OracleAgent
 from hac.policy import HierarchicalPolicy
 from planners import PLANNERS
 from planners.base import Budget, Planner, PlanningContext
@@ -183,7 +183,7 @@ def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_
     episode the tree or roadmap, the rejected samples, the plan and the walked path)."""
     if cfg.viz.backend == "none":
         return None, None
-    from analysis.qmap import QMapProbe
+    from analysis.qmap_probe import QMapProbe
     from analysis.rerun_viz import RerunRecorder
 
     rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id,
