@@ -1,4 +1,4 @@
-# The exact oracle agent for the point maze (envs/oracle.py): Q and policies from the geodesic
+# The exact oracle agent for the point maze (hac/oracle.py): Q and policies from the geodesic
 # distance, no training. python evaluate.py agent=oracle planner=rrt
 oracle: true
 H: 5
