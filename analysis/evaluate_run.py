@@ -14,13 +14,13 @@ from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
 from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate_evaluation
 from hac.errors import ConfigError
-from hac.evaluation import make_test_pairs
+from hac.evaluator import make_test_pairs
 from hac.factory import episode_limit, make_agent, make_env, with_policy_state
 from hac.oracle import OracleAgent
 from hac.policy import HierarchicalPolicy
 from planners import PLANNERS
 from planners.base import Budget, Planner, PlanningContext
-from planners.evaluation import cross_room_pairs, summarize
+from planners.comparison import cross_room_pairs, summarize
 from planners.executor import execute
 
 

@@ -14,7 +14,7 @@ from analysis.training_viz import make_training_viz
 from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate
 from hac.errors import ConfigError
-from hac.evaluation import make_test_pairs
+from hac.evaluator import make_test_pairs
 from hac.factory import (
     episode_limit,
     make_agent,

@@ -23,14 +23,14 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from envs.four_rooms import PointMazeEnv  # noqa: E402
+from envs.point_maze import PointMazeEnv  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.factory import make_agent, make_env  # noqa: E402
 from hac.oracle import OracleAgent  # noqa: E402
 from planners import PLANNERS  # noqa: E402
 from planners.base import Budget, PlanningContext  # noqa: E402
+from planners.comparison import cross_room_pairs  # noqa: E402
 from planners.distance import LearnedDistance  # noqa: E402
-from planners.evaluation import cross_room_pairs  # noqa: E402
 
 DEFAULTS = {"vanilla": {}, "rrt": {}, "rrt_smooth": {"smooth": True}, "rrt_tie0.3": {"tie_tol": 0.3}, "prm": {}}
 

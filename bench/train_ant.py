@@ -30,7 +30,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
-from hac.evaluation import make_test_pairs, run_test_episodes  # noqa: E402
+from hac.evaluator import make_test_pairs, run_test_episodes  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 

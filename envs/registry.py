@@ -12,7 +12,7 @@ __all__ = ["ENVS", "KIND", "PAIRS"]
 
 
 def make_point_maze(e, num_envs, max_steps, seed, device):
-    from envs.four_rooms import PointMazeEnv
+    from envs.point_maze import PointMazeEnv
 
     return PointMazeEnv(maze=list(e["map"]), resize_factor=e["resize_factor"], num_envs=num_envs, max_steps=max_steps,
                         goal_threshold=e["goal_threshold"], n_substeps=e["n_substeps"], action_noise=e["action_noise"],

@@ -153,7 +153,7 @@ def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, r
         return None
     if kind != "async":
         raise ValueError(f"train.evaluator must be 'inline' or 'async', got {kind!r}")
-    from hac.evaluation import AsyncEvaluator
+    from hac.evaluator import AsyncEvaluator
 
     plain = OmegaConf.to_container(cfg, resolve=True)
     build = functools.partial(_evaluator_setup, plain, int(starts.shape[0]), int(cfg.seed) + 7)

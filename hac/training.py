@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 
 from hac.agent import HACAgent
 from hac.checkpoint import rng_state, save_checkpoint, set_rng_state
-from hac.evaluation import run_test_episodes
+from hac.evaluator import run_test_episodes
 from hac.policy import HierarchicalPolicy
 from hac.stacked import can_stack, stacked_update
 from hac.transitions import HindsightGoals, layer_transitions

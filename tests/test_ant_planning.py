@@ -11,8 +11,8 @@ from envs.ant_maze import AntMazeEnv
 from hac.oracle import OracleAgent
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext, Status
+from planners.comparison import cross_room_pairs
 from planners.distance import LearnedDistance
-from planners.evaluation import cross_room_pairs
 
 H = 9
 # PRM edges below 1.5 m: the oracle's buffer states keep 0.5 m from every cell edge

@@ -91,7 +91,7 @@ def test_async_training_runs_and_checkpoints(conf_dir, tmp_path):
 
 
 def test_async_evaluator_gives_the_inline_result_for_the_weights_submitted(conf_dir):
-    from hac.evaluation import make_test_pairs, run_test_episodes
+    from hac.evaluator import make_test_pairs, run_test_episodes
     from hac.factory import episode_limit, make_evaluator, with_policy_state
 
     cfg = _cfg(conf_dir, ["train.evaluator=async", "train.eval_episodes=6"])
@@ -135,7 +135,7 @@ def _broken_build():
 
 
 def test_async_evaluator_reports_a_failure_in_its_process():
-    from hac.evaluation import AsyncEvaluator
+    from hac.evaluator import AsyncEvaluator
 
     ev = AsyncEvaluator(_broken_build, torch.zeros(2, 2), torch.ones(2, 2), max_steps=5)
     try:

@@ -5,8 +5,8 @@ from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 from envs import keys
-from envs.four_rooms import PointMazeEnv
 from envs.grid_maze import is_free
+from envs.point_maze import PointMazeEnv
 
 
 @pytest.mark.parametrize("resize", [1, 5])

@@ -7,7 +7,7 @@ from hydra import compose, initialize_config_dir
 from analysis.qmap_probe import QMapProbe, default_qmap_goal
 from analysis.train_run import train_from_config
 from hac.checkpoint import load_checkpoint
-from hac.evaluation import make_test_pairs, run_test_episodes
+from hac.evaluator import make_test_pairs, run_test_episodes
 from hac.factory import make_agent, make_env, make_policy, with_policy_state
 
 

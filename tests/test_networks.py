@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from envs import keys
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from hac.loss import LossConfig, bellman_target, critic_loss
 from hac.networks import BoundedCritic
 from tests.helpers import make_agent

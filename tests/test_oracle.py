@@ -2,9 +2,9 @@
 
 import torch
 
-from envs.four_rooms import PointMazeEnv
 from envs.geodesic import GeodesicDistance
 from envs.grid_maze import is_free, move
+from envs.point_maze import PointMazeEnv
 from hac.oracle import OracleAgent
 
 

@@ -3,12 +3,12 @@
 import pytest
 import torch
 
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from hac.factory import with_policy_state
 from hac.policy import HierarchicalPolicy
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext
-from planners.evaluation import summarize
+from planners.comparison import summarize
 from planners.executor import execute
 from planners.outcomes import StillClock, classify, still_at_end
 from tests.helpers import plane_agent

@@ -3,15 +3,15 @@
 import pytest
 import torch
 
-from envs.four_rooms import PointMazeEnv
 from envs.grid_maze import is_free
+from envs.point_maze import PointMazeEnv
 from hac.factory import with_policy_state
 from hac.oracle import OracleAgent
 from hac.policy import HierarchicalPolicy
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext, Status
+from planners.comparison import cross_room_pairs
 from planners.distance import LearnedDistance
-from planners.evaluation import cross_room_pairs
 from planners.executor import execute
 
 SETTINGS = {  # resize factor -> (H, planner kwargs)

@@ -3,7 +3,7 @@
 import torch
 
 from envs import keys
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from hac.factory import with_policy_state
 from hac.policy import Exploration, HierarchicalPolicy
 from hac.transitions import HindsightGoals, layer_actions, layer_transitions

@@ -12,7 +12,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs import keys
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from planners.base import Budget, BudgetClock, PlanningContext, Status
 from planners.prm import BufferPRM
 from tests.helpers import plane_agent

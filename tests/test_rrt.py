@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from planners.base import Budget, PlanningContext, Status
 from planners.distance import LearnedDistance
 from planners.rrt import HACRRT

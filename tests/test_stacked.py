@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from envs import keys
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from hac.agent import HACAgent
 from hac.layer import HACLayer
 from hac.loss import LossConfig

@@ -11,7 +11,7 @@ from rerun.chunk import RrdReader
 from analysis.qmap_probe import QMapProbe, grid_points, rank_correlation
 from analysis.rerun_viz import RerunRecorder
 from analysis.train_run import train_from_config
-from envs.four_rooms import PointMazeEnv
+from envs.point_maze import PointMazeEnv
 from hac.oracle import OracleAgent
 from planners.base import Budget, PlanningContext
 from planners.rrt import HACRRT
