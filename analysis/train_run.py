@@ -100,6 +100,7 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
     try:  # a failure before training starts must not leave the run RUNNING
         generators = {"env": env.rng, "policy": policy.generator, "her": torch.Generator(device=cfg.device).manual_seed(cfg.seed + 2)}
         generators.update({f"buffer{la.index}": la.generator for la in agent.layers})
+        generators.update({f"noise{la.index}": la.noise_generator for la in agent.layers})
         viz = make_training_viz(cfg, eval_env_base, out_dir, tracker.run_id)
         evaluator = make_evaluator(cfg, starts, goals, getattr(viz, "test_episodes", 0) if viz is not None else 0)
         trainer = Trainer(

@@ -50,6 +50,7 @@ def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
             hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic, target_tau=a.target_tau,
             policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size, device=cfg.device,
             generator=torch.Generator().manual_seed(seed + 100 + i),  # replay sampling draws CPU indices
+            noise_generator=torch.Generator(device=cfg.device).manual_seed(seed + 200 + i),
             reach=spaces.subgoal_reach(a.H**i) if (i > 0 and a.relative_subgoals) else None,
             f_state_to_action=spaces.f_state_to_subgoal, fourier_freqs=tuple(a.fourier_freqs),
             relative=_relative_inputs(spaces, i, k, int(a.H)) if a.get("relative_inputs", False) else None,

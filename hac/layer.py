@@ -46,6 +46,7 @@ class HACLayer(nn.Module):
         batch_size: int = 1024,
         device: str | torch.device = "cpu",
         generator: torch.Generator | None = None,
+        noise_generator: torch.Generator | None = None,
         reach: torch.Tensor | None = None,
         f_state_to_action=None,
         fourier_freqs: tuple[float, ...] = (),
@@ -68,7 +69,8 @@ class HACLayer(nn.Module):
             fused=fused,
         )
         self.policy_delay = policy_delay
-        self.generator = generator
+        self.generator = generator  # replay sampling (CPU indices)
+        self.noise_generator = noise_generator  # TD3's target noise, on the layer's device (None: torch's global RNG)
         self.batch_size = batch_size
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer_size, device=device), generator=generator)
         self.n_updates = 0
@@ -96,8 +98,7 @@ class HACLayer(nn.Module):
             batch = self.buffer.sample(self.batch_size)
         t_actor = self.target_actor if self.target_tau is not None else self.actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
-        # TD3's target noise comes from torch's global RNG (seeded at start): the buffer's generator is CPU
-        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H)
+        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, self.noise_generator)
         self.n_updates += 1
         stats = {"critic_loss": c_loss.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
         loss = c_loss

@@ -145,7 +145,8 @@ def stacked_update(layers: list[HACLayer], batches: list[TensorDict] | TensorDic
     with torch.no_grad():
         a2 = squash(s2, pre_tanh(_stack_mlp(c["target_actor_params"]), s2, g))
         if cfg.algo == "td3":
-            noise = (torch.randn(a2.shape, device=a2.device) * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            noise = torch.randn(a2.shape, generator=first.noise_generator, device=a2.device)  # layer 0's stream for all
+            noise = (noise * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             a2 = torch.maximum(torch.minimum(a2 + noise * a_h, a_c + a_h), a_c - a_h)
         q2 = -H * torch.sigmoid(logits(_stack_mlp(c["target_critic_params"]), s2, g, a2))
         q2 = q2.min(1).values if cfg.algo == "td3" else q2.mean(1)  # (k, B)
