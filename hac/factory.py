@@ -13,6 +13,7 @@ from hac.agent import HACAgent
 from hac.layer import HACLayer
 from hac.loss import LossConfig
 from hac.policy import Exploration, HierarchicalPolicy
+from hac.training import Collection
 from hac.transitions import HindsightGoals
 
 
@@ -83,7 +84,8 @@ def with_policy_state(env, policy: HierarchicalPolicy) -> TransformedEnv:
 
 
 def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, frames_per_batch: int):
-    """``start_step -> collector`` for ``train.collector``.
+    """``start_step -> hac.training.Collection`` (the collector, whether it is remote, how to close it)
+    for ``train.collector``.
 
     ``sync``: TorchRL's ``Collector`` over ``env`` in this process, with ``policy`` itself (runs are
     bit-reproducible and resume bit-identically). ``async``: a ``MultiAsyncCollector`` whose one
@@ -101,8 +103,9 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
         def make_sync(start_step: int):
             from torchrl.collectors import Collector
 
-            return Collector(with_policy_state(env, policy), policy, frames_per_batch=frames_per_batch, total_frames=-1,
-                             reset_at_each_iter=True, auto_register_policy_transforms=False)
+            collector = Collector(with_policy_state(env, policy), policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                                  reset_at_each_iter=True, auto_register_policy_transforms=False)
+            return Collection(collector, remote=False, close=collector.shutdown)
         return make_sync
     if kind != "async":
         raise ValueError(f"train.collector must be 'sync' or 'async', got {kind!r}")
@@ -123,10 +126,14 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
         except BaseException:  # e.g. Ctrl-C while the worker starts
             scheme.shutdown()
             raise
-        # the trainer shuts the scheme down after the collector: left to garbage collection at
-        # exit, its shutdown starts a queue thread that never starts and the process hangs
-        collector.hac_weight_schemes = [scheme]
-        return collector
+
+        def close() -> None:  # the scheme after the collector: left to garbage collection at exit, its
+            try:                # shutdown starts a queue thread that never starts and the process hangs
+                collector.shutdown()
+            finally:
+                scheme.shutdown()
+
+        return Collection(collector, remote=True, close=close)
     return make_async
 
 

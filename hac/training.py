@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
-from torchrl.collectors import MultiCollector
 from tqdm.auto import tqdm
 
 from hac.agent import HACAgent
@@ -25,6 +24,16 @@ class CurvePoint(NamedTuple):
     env_steps: int
     wall_time: float
     success: float
+
+
+class Collection(NamedTuple):
+    """What ``make_collector(start_step)`` returns: the TorchRL collector to iterate; ``remote``: it
+    acts with a copy of the weights in worker processes (the trainer pushes new weights after each
+    update); ``close()`` shuts it and whatever it holds down."""
+
+    collector: Any
+    remote: bool
+    close: Callable[[], None]
 
 
 class TrainResult(NamedTuple):
@@ -69,8 +78,7 @@ class Trainer:
                  eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
                  tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
                  stop_success: float | None = None, max_wall_time: float | None = None, stacked_updates: bool = True,
-                 save_buffers: bool = False, progress: bool = True,
-                 on_eval: Callable[[CurvePoint], None] | None = None, viz=None, evaluator=None):
+                 save_buffers: bool = False, progress: bool = True, viz=None, evaluator=None):
         self.agent, self.policy, self.make_collector, self.eval_env = agent, policy, make_collector, eval_env
         self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
         self.total_steps = total_steps
@@ -79,7 +87,7 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.tracker, self.generators, self.config = tracker, generators, config or {}
         self.stop_success, self.max_wall_time, self.stacked_updates = stop_success, max_wall_time, stacked_updates
-        self.save_buffers, self.progress, self.on_eval, self.viz = save_buffers, progress, on_eval, viz
+        self.save_buffers, self.progress, self.viz = save_buffers, progress, viz
         self.evaluator, self._tested = evaluator, {}  # env steps -> the weights submitted for testing
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
@@ -152,8 +160,6 @@ class Trainer:
         point = CurvePoint(step, self.wall_time, res.success_rate)
         self.curve.append(point)
         self.tracker.log_metrics({"test/success": res.success_rate, "test/steps_mean": float(res.steps.float().mean())}, step)
-        if self.on_eval is not None:
-            self.on_eval(point)
         if self.viz is not None:
             self.viz.on_eval(step, self.agent, self.tracker, res.success_rate, res, self.test_goals)
         if res.success_rate > self.best_success:
@@ -204,14 +210,14 @@ class Trainer:
         bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
                    dynamic_ncols=True)
         success = self.curve[-1].success if self.curve else float("nan")
-        status, collector, stopped = "FINISHED", None, None
+        status, collection, stopped = "FINISHED", None, None
         try:
             t_start = time.perf_counter()
-            collector = self.make_collector(self.env_steps)
+            collection = self.make_collector(self.env_steps)
+            collector, remote = collection.collector, collection.remote
             if self._resume_rng is not None:  # the collector's first reset draws from the env's and policy's
                 set_rng_state(self.generators, self._resume_rng)  # streams: as they were at the checkpoint
                 self._resume_rng = None
-            remote = isinstance(collector, MultiCollector)  # its worker acts with a copy of the weights
             self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
             t_eval = time.perf_counter()
             success = self._evaluate(success)
@@ -264,10 +270,8 @@ class Trainer:
             last = self._checkpoint("last")  # before anything that could hang (a worker's shutdown)
             if self.evaluator is not None:
                 self.evaluator.close()
-            if collector is not None:
-                collector.shutdown()
-                for scheme in getattr(collector, "hac_weight_schemes", ()):
-                    scheme.shutdown()
+            if collection is not None:
+                collection.close()
             best = self.out_dir / "checkpoints" / "best.pt"
             if best.exists():
                 self.tracker.log_artifact(best, "checkpoints")

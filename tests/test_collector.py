@@ -21,7 +21,7 @@ def _cfg(conf_dir, extra=()):
 
 
 def _agent_and_async_collector(cfg):
-    """An agent and an async collector of 4 envs x 10 steps a batch acting with its weights."""
+    """An agent and an async collector (a ``Collection``) of 4 envs x 10 steps a batch acting with its weights."""
     env = make_env(cfg, 4, 0)
     agent = make_agent(cfg, env.spaces, 0)
     return agent, make_collector_factory(cfg, env, make_policy(cfg, agent, 0), 40)(0)
@@ -29,7 +29,9 @@ def _agent_and_async_collector(cfg):
 
 def test_async_worker_receives_new_weights(conf_dir):
     cfg = _cfg(conf_dir)
-    agent, collector = _agent_and_async_collector(cfg)
+    agent, collection = _agent_and_async_collector(cfg)
+    collector = collection.collector
+    assert collection.remote
     try:
         batches = iter(collector)
         first = next(batches)
@@ -45,12 +47,14 @@ def test_async_worker_receives_new_weights(conf_dir):
         after = next(batches)
         torch.testing.assert_close(after[keys.ACTION], torch.full_like(after[keys.ACTION], 0.5))
     finally:
-        collector.shutdown()
+        collection.close()
 
 
 def test_two_collector_workers_split_the_envs_and_both_get_new_weights(conf_dir):
     cfg = _cfg(conf_dir, ["train.collector_workers=2"])
-    agent, collector = _agent_and_async_collector(cfg)
+    agent, collection = _agent_and_async_collector(cfg)
+    collector = collection.collector
+    assert collection.remote
     try:
         batches = iter(collector)
         a, b = next(batches), next(batches)
@@ -67,7 +71,7 @@ def test_two_collector_workers_split_the_envs_and_both_get_new_weights(conf_dir)
             after = next(batches)
             torch.testing.assert_close(after[keys.ACTION], torch.full_like(after[keys.ACTION], 0.5))
     finally:
-        collector.shutdown()
+        collection.close()
 
 
 def test_two_collector_workers_keep_the_updates_per_env_step(conf_dir, tmp_path):
