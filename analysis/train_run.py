@@ -26,7 +26,7 @@ from hac.factory import (
     updates_per_layer,
     with_policy_state,
 )
-from hac.training import Trainer, TrainResult
+from hac.training import Schedule, TestRuns, Trainer, TrainResult
 
 
 def train_from_config(cfg: DictConfig, out_dir: str | Path) -> TrainResult:
@@ -103,16 +103,14 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
         generators.update({f"noise{la.index}": la.noise_generator for la in agent.layers})
         viz = make_training_viz(cfg, eval_env_base, out_dir, tracker.run_id)
         evaluator = make_evaluator(cfg, starts, goals, getattr(viz, "test_episodes", 0) if viz is not None else 0)
+        schedule = Schedule(total_steps=t.total_steps, learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg),
+                            eval_every=t.eval_every, checkpoint_every=t.checkpoint_every, stop_success=t.stop_success,
+                            max_wall_time=t.max_wall_time, stacked_updates=t.stacked_updates, save_buffers=t.save_buffers)
+        tests = TestRuns(with_policy_state(eval_env_base, policy), starts, goals, limit, evaluator)
         trainer = Trainer(
-            agent=agent, policy=policy,
-            make_collector=make_collector_factory(cfg, env, policy, frames_per_batch),
-            eval_env=with_policy_state(eval_env_base, policy), test_starts=starts, test_goals=goals,
-            her=make_hindsight_goals(cfg), total_steps=t.total_steps,
-            learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg), eval_every=t.eval_every,
-            checkpoint_every=t.checkpoint_every, episode_limit=limit, out_dir=out_dir, tracker=tracker,
-            generators=generators, config=resolved, stop_success=t.stop_success, max_wall_time=t.max_wall_time,
-            stacked_updates=t.stacked_updates, save_buffers=t.save_buffers,
-            progress=t.progress, viz=viz, evaluator=evaluator,
+            agent=agent, policy=policy, make_collector=make_collector_factory(cfg, env, policy, frames_per_batch),
+            her=make_hindsight_goals(cfg), schedule=schedule, tests=tests, out_dir=out_dir, tracker=tracker,
+            generators=generators, config=resolved, progress=t.progress, viz=viz,
         )
         if resume_state is not None:
             trainer.load_state(resume_state)

@@ -6,6 +6,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -58,41 +59,71 @@ class TrainingStopped(KeyboardInterrupt):
         return 128 + self.signum  # the shell's convention: 130 for Ctrl-C, 143 for SIGTERM
 
 
-class Trainer:
-    """Runs training; every argument is explicit (the entry point reads the config).
+@dataclass(frozen=True)
+class Schedule:
+    """How long and how often: env-step budgets and counts (``train.*`` in the config).
 
-    ``make_collector(start_step)`` builds the TorchRL collector of ``policy`` over the training envs
-    (``hac.factory.make_collector_factory``); ``eval_env`` is a TransformedEnv carrying the policy state;
-    ``test_starts`` / ``test_goals`` are the fixed test pairs (one eval env per pair);
-    ``updates_per_batch[i]`` is layer i's number of gradient steps after each collected batch;
-    ``stacked_updates`` runs them for all layers at once where the layers allow (``hac.stacked``).
-    ``evaluator``: an ``AsyncEvaluator`` to run the test episodes in another process (None: here,
-    between batches). Its results come back a batch or two later: the curve point keeps the env
-    steps of the weights tested and takes the wall time at which the result arrived; ``best.pt``
-    holds the weights tested (with the optimiser state of that later moment).
+    ``updates_per_batch[i]``: layer i's gradient steps after each collected batch, once
+    ``learning_starts`` env steps are in; ``stacked_updates``: all layers at once where they allow
+    (``hac.stacked``); the run stops at ``total_steps``, at ``stop_success`` test success or after
+    ``max_wall_time`` seconds, whichever comes first."""
+
+    total_steps: int
+    learning_starts: int
+    updates_per_batch: list[int]
+    eval_every: int
+    checkpoint_every: int
+    stop_success: float | None = None
+    max_wall_time: float | None = None
+    stacked_updates: bool = True
+    save_buffers: bool = False
+
+
+@dataclass
+class TestRuns:
+    """The fixed test: ``env`` (a TransformedEnv carrying the policy state, one env per pair) runs the
+    ``starts`` / ``goals`` pairs for at most ``episode_limit`` steps. ``evaluator``: an
+    ``AsyncEvaluator`` running them in another process (None: here, between batches); its results
+    come back a batch or two later: the curve point keeps the env steps of the weights tested and
+    takes the wall time at which the result arrived, and ``best.pt`` holds the weights tested
+    (with the optimiser state of that later moment)."""
+
+    env: Any
+    starts: torch.Tensor
+    goals: torch.Tensor
+    episode_limit: int
+    evaluator: Any = None
+
+
+class Trainer:
+    """Runs training; every argument is explicit (the recipe reads the config).
+
+    The loop (``_run``) is the paper's story: collect a batch with the hierarchy, write each layer's
+    transitions, update, send the new weights to a remote collector; the rest happens between
+    batches (``_between_batches``: timing, metrics, viz, tests, checkpoints). ``make_collector(start_step)``
+    returns a ``Collection`` (``hac.factory.make_collector_factory``); ``tracker`` (MLflow or
+    nothing) and ``viz`` (a Rerun recording or None) are the run's two observers.
     """
 
-    def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, make_collector: Callable[[int], Any], eval_env,
-                 test_starts: torch.Tensor, test_goals: torch.Tensor, her: HindsightGoals,
-                 total_steps: int, learning_starts: int, updates_per_batch: list[int],
-                 eval_every: int, checkpoint_every: int, episode_limit: int, out_dir: str | Path,
-                 tracker, generators: dict[str, torch.Generator], config: dict[str, Any] | None = None,
-                 stop_success: float | None = None, max_wall_time: float | None = None, stacked_updates: bool = True,
-                 save_buffers: bool = False, progress: bool = True, viz=None, evaluator=None):
-        self.agent, self.policy, self.make_collector, self.eval_env = agent, policy, make_collector, eval_env
-        self.test_starts, self.test_goals, self.her = test_starts, test_goals, her
-        self.total_steps = total_steps
-        self.learning_starts, self.updates_per_batch = learning_starts, updates_per_batch
-        self.eval_every, self.checkpoint_every, self.episode_limit = eval_every, checkpoint_every, episode_limit
+    def __init__(self, *, agent: HACAgent, policy: HierarchicalPolicy, make_collector: Callable[[int], Collection],
+                 her: HindsightGoals, schedule: Schedule, tests: TestRuns, out_dir: str | Path, tracker,
+                 generators: dict[str, torch.Generator], config: dict[str, Any] | None = None, progress: bool = True,
+                 viz=None):
+        self.agent, self.policy, self.make_collector, self.her = agent, policy, make_collector, her
+        self.schedule, self.tests = schedule, tests
         self.out_dir = Path(out_dir)
         self.tracker, self.generators, self.config = tracker, generators, config or {}
-        self.stop_success, self.max_wall_time, self.stacked_updates = stop_success, max_wall_time, stacked_updates
-        self.save_buffers, self.progress, self.viz = save_buffers, progress, viz
-        self.evaluator, self._tested = evaluator, {}  # env steps -> the weights submitted for testing
+        self.progress, self.viz = progress, viz
+        self._tested = {}  # env steps -> the weights submitted for testing
         self.env_steps, self.wall_time, self.best_success = 0, 0.0, -1.0
         self.curve: list[CurvePoint] = []
-        self._next_eval, self._next_ckpt = 0, checkpoint_every
+        self._next_eval, self._next_ckpt = 0, schedule.checkpoint_every
         self._resume_rng: dict[str, torch.Tensor] | None = None
+        self._success, self._t_last = float("nan"), 0.0
+
+    @property
+    def evaluator(self):
+        return self.tests.evaluator
 
     # -- checkpoints ------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
@@ -107,7 +138,7 @@ class Trainer:
             "config": self.config,
             "run_id": self.tracker.run_id,
         }
-        if self.save_buffers:
+        if self.schedule.save_buffers:
             state["buffers"] = [la.buffer.state_dict() for la in layers]
         return state
 
@@ -141,12 +172,13 @@ class Trainer:
         result that has come back. Returns the latest test success (``success`` if none came)."""
         due = self.env_steps >= self._next_eval
         if due:
-            self._next_eval = self.env_steps + self.eval_every
+            self._next_eval = self.env_steps + self.schedule.eval_every
         if self.evaluator is None:
             if not due:
                 return success
             record = getattr(self.viz, "test_episodes", 0) if self.viz is not None else 0
-            res = run_test_episodes(self.policy, self.eval_env, self.test_starts, self.test_goals, self.episode_limit, record)
+            t = self.tests
+            res = run_test_episodes(self.policy, t.env, t.starts, t.goals, t.episode_limit, record)
             return self._record(self.env_steps, res, None)
         if due:
             weights = {k: v.detach().clone() for k, v in self.agent.state_dict().items()}
@@ -161,7 +193,7 @@ class Trainer:
         self.curve.append(point)
         self.tracker.log_metrics({"test/success": res.success_rate, "test/steps_mean": float(res.steps.float().mean())}, step)
         if self.viz is not None:
-            self.viz.on_eval(step, self.agent, self.tracker, res.success_rate, res, self.test_goals)
+            self.viz.on_eval(step, self.agent, self.tracker, res.success_rate, res, self.tests.goals)
         if res.success_rate > self.best_success:
             self.best_success = res.success_rate
             state = self.state()
@@ -172,9 +204,9 @@ class Trainer:
         return res.success_rate
 
     def _update(self) -> dict[str, float]:
-        layers = list(self.agent.layers)
-        counts = set(self.updates_per_batch)
-        if (self.stacked_updates and len(counts) == 1 and can_stack(layers)
+        layers, per_layer = list(self.agent.layers), self.schedule.updates_per_batch
+        counts = set(per_layer)
+        if (self.schedule.stacked_updates and len(counts) == 1 and can_stack(layers)
                 and all(len(la.buffer) >= la.batch_size for la in layers)):
             n = counts.pop()
             batches = torch.stack([la.sample_batches(n) for la in layers], 1)  # (n, k, B): one draw per layer
@@ -183,7 +215,7 @@ class Trainer:
                     for la in layers for name in steps[0][la.index]} if steps else {}
         metrics = {}
         for la in self.agent.layers:
-            n = self.updates_per_batch[la.index]
+            n = per_layer[la.index]
             if n == 0 or len(la.buffer) < la.batch_size:
                 continue
             batches = la.sample_batches(n)
@@ -207,59 +239,25 @@ class Trainer:
                 signal.signal(signal.SIGTERM, previous)
 
     def _run(self) -> TrainResult:
-        bar = tqdm(total=self.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
+        bar = tqdm(total=self.schedule.total_steps, initial=self.env_steps, unit="step", disable=not self.progress,
                    dynamic_ncols=True)
-        success = self.curve[-1].success if self.curve else float("nan")
+        self._success = self.curve[-1].success if self.curve else float("nan")
         status, collection, stopped = "FINISHED", None, None
         try:
-            t_start = time.perf_counter()
-            collection = self.make_collector(self.env_steps)
-            collector, remote = collection.collector, collection.remote
-            if self._resume_rng is not None:  # the collector's first reset draws from the env's and policy's
-                set_rng_state(self.generators, self._resume_rng)  # streams: as they were at the checkpoint
-                self._resume_rng = None
-            self.wall_time += time.perf_counter() - t_start  # a worker process's start-up counts too
-            t_eval = time.perf_counter()
-            success = self._evaluate(success)
-            self.wall_time += time.perf_counter() - t_eval
-            t_last = time.perf_counter()
-            for frames in collector:
-                t_collect = time.perf_counter() - t_last
-                for i in range(self.agent.k):
-                    self.agent.layers[i].add(layer_transitions(frames, i, self.agent, self.her,
-                                                               self.generators.get("her")))
-                new_steps = frames.numel()
-                self.env_steps += new_steps
-                metrics = self._update() if self.env_steps >= self.learning_starts else {}
-                if remote and metrics:
-                    collector.update_policy_weights_()
-                now = time.perf_counter()
-                self.wall_time += now - t_last
-                metrics.update({"perf/env_steps_per_s": new_steps / max(now - t_last, 1e-9),
-                                "perf/collect_steps_per_s": new_steps / max(t_collect, 1e-9),
-                                "perf/wall_time": self.wall_time})
-                for la in self.agent.layers:
-                    metrics[f"layer{la.index}/buffer"] = len(la.buffer)
-                self.tracker.log_metrics(metrics, self.env_steps)
-                if self.viz is not None:
-                    self.viz.on_metrics(self.env_steps, metrics)
-                t_eval = time.perf_counter()
-                success = self._evaluate(success)
-                self.wall_time += time.perf_counter() - t_eval
-                bar.update(new_steps)
-                bar.set_postfix(success=f"{success:.2f}", steps_per_s=f"{metrics['perf/env_steps_per_s']:.0f}")
-                if self.env_steps >= self._next_ckpt:
-                    self._checkpoint("last")
-                    self._next_ckpt = self.env_steps + self.checkpoint_every
-                t_last = time.perf_counter()
-                if (self.env_steps >= self.total_steps
-                        or (self.stop_success is not None and success >= self.stop_success)
-                        or (self.max_wall_time is not None and self.wall_time >= self.max_wall_time)):
+            collection = self._start()
+            for frames in collection.collector:
+                t_collect = time.perf_counter() - self._t_last
+                for i in range(self.agent.k):  # hindsight action / goal and subgoal-testing transitions
+                    self.agent.layers[i].add(layer_transitions(frames, i, self.agent, self.her, self.generators.get("her")))
+                self.env_steps += frames.numel()
+                metrics = self._update() if self.env_steps >= self.schedule.learning_starts else {}
+                if collection.remote and metrics:
+                    collection.collector.update_policy_weights_()
+                self._between_batches(frames.numel(), t_collect, metrics, bar)
+                if self._done():
                     break
             if self.evaluator is not None and self.evaluator.pending:  # the test runs still out
-                t_eval = time.perf_counter()
-                success = self._evaluate(success, wait=True)
-                self.wall_time += time.perf_counter() - t_eval
+                self._timed(lambda: self._evaluate(self._success, wait=True))
         except KeyboardInterrupt as e:
             status, stopped = "KILLED", e
         except BaseException:
@@ -267,20 +265,71 @@ class Trainer:
             raise
         finally:
             bar.close()
-            last = self._checkpoint("last")  # before anything that could hang (a worker's shutdown)
-            if self.evaluator is not None:
-                self.evaluator.close()
-            if collection is not None:
-                collection.close()
-            best = self.out_dir / "checkpoints" / "best.pt"
-            if best.exists():
-                self.tracker.log_artifact(best, "checkpoints")
-            if self.viz is not None:
-                self.viz.close(self.tracker)
-            self.tracker.close(status)
+            last = self._close(collection, status)
         if stopped is not None:
             raise TrainingStopped(self.env_steps, last, getattr(stopped, "signum", signal.SIGINT)) from None
         return TrainResult(self.curve, self.env_steps, self.wall_time, self.best_success, last, self.tracker.run_id)
+
+    def _start(self) -> Collection:
+        """The collector (a worker process's start-up counts as training time), the RNG as the
+        checkpoint left it, and the test run that is due."""
+        t_start = time.perf_counter()
+        collection = self.make_collector(self.env_steps)
+        if self._resume_rng is not None:  # the collector's first reset draws from the env's and policy's
+            set_rng_state(self.generators, self._resume_rng)  # streams: as they were at the checkpoint
+            self._resume_rng = None
+        self.wall_time += time.perf_counter() - t_start
+        self._timed(lambda: self._evaluate(self._success))
+        self._t_last = time.perf_counter()
+        return collection
+
+    def _timed(self, test) -> None:
+        """Run ``test`` (a test-run step) and count its time as training time."""
+        t0 = time.perf_counter()
+        self._success = test()
+        self.wall_time += time.perf_counter() - t0
+
+    def _between_batches(self, new_steps: int, t_collect: float, metrics: dict, bar) -> None:
+        """Timing and metrics, the viz, the test runs due, the progress bar and the periodic checkpoint."""
+        now = time.perf_counter()
+        self.wall_time += now - self._t_last
+        metrics.update({"perf/env_steps_per_s": new_steps / max(now - self._t_last, 1e-9),
+                        "perf/collect_steps_per_s": new_steps / max(t_collect, 1e-9),
+                        "perf/wall_time": self.wall_time})
+        for la in self.agent.layers:
+            metrics[f"layer{la.index}/buffer"] = len(la.buffer)
+        self.tracker.log_metrics(metrics, self.env_steps)
+        if self.viz is not None:
+            self.viz.on_metrics(self.env_steps, metrics)
+        self._timed(lambda: self._evaluate(self._success))
+        bar.update(new_steps)
+        bar.set_postfix(success=f"{self._success:.2f}", steps_per_s=f"{metrics['perf/env_steps_per_s']:.0f}")
+        if self.env_steps >= self._next_ckpt:
+            self._checkpoint("last")
+            self._next_ckpt = self.env_steps + self.schedule.checkpoint_every
+        self._t_last = time.perf_counter()
+
+    def _done(self) -> bool:
+        sc = self.schedule
+        return (self.env_steps >= sc.total_steps
+                or (sc.stop_success is not None and self._success >= sc.stop_success)
+                or (sc.max_wall_time is not None and self.wall_time >= sc.max_wall_time))
+
+    def _close(self, collection: Collection | None, status: str) -> Path:
+        """``last.pt`` first (before anything that could hang, like a worker's shutdown), then the
+        evaluator, the collector, the artifacts, the viz and the tracker run (``status``)."""
+        last = self._checkpoint("last")
+        if self.evaluator is not None:
+            self.evaluator.close()
+        if collection is not None:
+            collection.close()
+        best = self.out_dir / "checkpoints" / "best.pt"
+        if best.exists():
+            self.tracker.log_artifact(best, "checkpoints")
+        if self.viz is not None:
+            self.viz.close(self.tracker)
+        self.tracker.close(status)
+        return last
 
 
 class _Signalled(KeyboardInterrupt):
