@@ -30,10 +30,10 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from hac.lifeline import alive
+from hac.lifeline import descendants as children
 
-from tests.test_faults import alive, children  # noqa: E402 - the /proc helpers the tests use
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

@@ -137,20 +137,24 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
     return make_async
 
 
-def _worker_policy(plain: dict, seed: int) -> HierarchicalPolicy:
-    """The async collector worker's acting hierarchy (its weights come from the trainer's)."""
+def _acting(plain: dict, num_envs: int, seed: int, test: bool = False) -> tuple[TransformedEnv, HierarchicalPolicy]:
+    """What a worker process acts with, rebuilt there from the config: a batched env carrying the
+    policy state, and the hierarchy's policy (its weights come from the trainer's)."""
     cfg = OmegaConf.create(plain)
     torch.set_num_threads(int(cfg.num_threads))
-    spaces = make_env(cfg, 1, seed).spaces
-    return make_policy(cfg, make_agent(cfg, spaces, seed), seed)
+    env = make_env(cfg, num_envs, seed, test=test)
+    policy = make_policy(cfg, make_agent(cfg, env.spaces, seed), seed)
+    return with_policy_state(env, policy), policy
+
+
+def _worker_policy(plain: dict, seed: int) -> HierarchicalPolicy:
+    """The async collector worker's acting hierarchy."""
+    return _acting(plain, 1, seed)[1]
 
 
 def _worker_env(plain: dict, num_envs: int, seed: int) -> TransformedEnv:
     """The async collector worker's batched env, carrying the policy state."""
-    cfg = OmegaConf.create(plain)
-    torch.set_num_threads(int(cfg.num_threads))
-    env = make_env(cfg, num_envs, seed)
-    return with_policy_state(env, make_policy(cfg, make_agent(cfg, env.spaces, seed), seed))
+    return _acting(plain, num_envs, seed)[0]
 
 
 def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, record: int = 0):
@@ -170,7 +174,5 @@ def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, r
 
 def _evaluator_setup(plain: dict, num_envs: int, seed: int):
     """The evaluator process's test policy and env (one env per test pair)."""
-    cfg = OmegaConf.create(plain)
-    env = make_env(cfg, num_envs, seed, test=True)
-    policy = make_policy(cfg, make_agent(cfg, env.spaces, seed), seed)
-    return policy, with_policy_state(env, policy)
+    env, policy = _acting(plain, num_envs, seed, test=True)
+    return policy, env

@@ -18,34 +18,10 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from hac.checkpoint import load_checkpoint
+from hac.lifeline import alive
+from hac.lifeline import descendants as children
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def children(pid: int) -> list[int]:
-    """Every live descendant of ``pid`` (from /proc)."""
-    parent_of = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                parent_of[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        kids = [c for c, pp in parent_of.items() if pp == p]
-        out += kids
-        todo += kids
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
 
 
 def _train(tmp_path, *args):
