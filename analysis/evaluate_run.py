@@ -79,6 +79,8 @@ def query_pairs(cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
+    """The evaluation recipe: the agent, the checked pairs, the planner, the episodes, then the
+    report (``evaluation.json``), the MLflow run and the recording. Returns the report."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     validate_evaluation(cfg)
@@ -87,74 +89,87 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     agent, run_cfg, source = load_agent(cfg, out_dir)
     tracker = _tracker(cfg, source, run_cfg.env.name)
     try:  # from here on a failure closes the MLflow run as FAILED
-        n = int(cfg.episodes)
-        max_steps = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
-        env = make_env(run_cfg, n, cfg.seed + 7)
-        env.max_steps = max_steps
-        starts, goals = query_pairs(cfg, env)
-        unreachable = int((~torch.isfinite(env.geodesic(starts.cpu(), goals.cpu()))).sum())
-        if unreachable:
-            raise EvalConfigError(f"{unreachable} of {n} (start, goal) pairs cannot be reached in this maze (its free space "
-                                  "is not connected): train on a connected map, or give pairs=uniform within one part")
-        try:  # the planner's own values: a bad one is the user's to change
-            planner = make_planner(cfg.planner)
-            budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
-            planner.setup(PlanningContext(agent, goal_valid=env.is_free))
-        except (ValueError, TypeError) as e:
-            raise EvalConfigError(f"planner={cfg.planner.name}: {e}") from None
-        tenv = with_policy_state(env, HierarchicalPolicy(agent))
-        rec, on_plan = _recorder(cfg, env, agent, planner, starts, goals, out_dir, tracker.run_id)
+        env, starts, goals = _queries(cfg, run_cfg)
+        planner, budget = _planner(cfg, agent, env)
+        rec = EvalRecording.make(cfg, env, agent, starts, goals, out_dir, tracker.run_id)
         rng = torch.Generator().manual_seed(cfg.seed)
         t0 = time.perf_counter()
         setup_time = planner.prepare(rng)  # a roadmap's learning phase, reported apart from the queries
-        ex = execute(planner, agent, tenv, starts, goals, budget=budget, rng=rng,
-                     max_steps=max_steps, waypoint_steps=cfg.execute.waypoint_steps, replan=cfg.execute.replan,
-                     max_replans=cfg.execute.max_replans, stuck_window=cfg.execute.stuck_window,
-                     stuck_radius=cfg.execute.stuck_radius, reset_on_waypoint=cfg.execute.get("reset_on_waypoint", True),
-                     progress=cfg.progress, on_plan=on_plan)
-        wall = time.perf_counter() - t0
-        geo = env.geodesic(starts.cpu(), goals.cpu())
-        summary = summarize(ex, geo, list(cfg.buckets))
-        summary["wall_time_s"], summary["setup_time_s"] = wall, setup_time
-        report = {
-            "planner": cfg.planner.name, "label": _label(cfg), "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
-            "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
-            "summary": summary,
-            "episodes": {
-                "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
-                "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
-                "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
-                "outcome": ex.outcome, "replans": ex.replans.tolist(), "walked": _walked(ex),
-                "waypoints": [p.waypoints.tolist() for p in ex.plans],
-            },
-        }
-        path = Path(cfg.out) if cfg.out else out_dir / "evaluation.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(report, indent=1))
-        tmp.replace(path)
-        s = report["summary"]
-        tracker.log_metrics({k: v for k, v in s.items() if isinstance(v, int | float)}, step=0)
-        for j, b in enumerate(s["success_by_distance"]):
-            if b["success_rate"] is not None:
-                tracker.log_metrics({"success_by_distance": b["success_rate"]}, step=j)
-        tracker.log_artifact(path)
+        x = cfg.execute
+        ex = execute(planner, agent, with_policy_state(env, HierarchicalPolicy(agent)), starts, goals, budget=budget, rng=rng,
+                     max_steps=env.max_steps, waypoint_steps=x.waypoint_steps, replan=x.replan, max_replans=x.max_replans,
+                     stuck_window=x.stuck_window, stuck_radius=x.stuck_radius,
+                     reset_on_waypoint=x.get("reset_on_waypoint", True), progress=cfg.progress,
+                     on_plan=rec.on_plan if rec is not None else None)
+        report = _report(cfg, run_cfg, source, env, starts, goals, ex, time.perf_counter() - t0, setup_time)
+        path = _write_json(report, Path(cfg.out) if cfg.out else out_dir / "evaluation.json")
+        _log_summary(tracker, report["summary"], path)
         if rec is not None:
-            for b in range(min(len(starts), int(cfg.viz.episodes))):
-                rec.log_path(b, ex.trajectory[:, b], bool(ex.success[b]), ex.states[:, b])
-            tracker.log_artifact(rec.close())
-            from analysis.plan_plot import plan_figure
-
-            data = rec.first_plan_data
-            png = plan_figure(env.walls, data, starts[0], ex.plans[0].waypoints, ex.trajectory[:, 0], bool(ex.success[0]),
-                              out_dir / "plan_episode0.png", f"{_label(cfg)}: episode 0, {ex.status[0]}, {ex.outcome[0]}",
-                              to_cells=env.to_cells)
-            tracker.log_artifact(png)
+            rec.finish(tracker, env, starts, ex, out_dir, _label(cfg))
     except BaseException:
         tracker.close("FAILED")
         raise
     tracker.close()
     return report
+
+
+def _queries(cfg: DictConfig, run_cfg: DictConfig):
+    """One env per query, with the episode limit of ``execute.max_steps`` (else the run's), and the
+    seeded pairs, all reachable."""
+    limit = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
+    env = make_env(OmegaConf.merge(run_cfg, {"env": {"max_steps": limit}}), int(cfg.episodes), cfg.seed + 7)
+    starts, goals = query_pairs(cfg, env)
+    unreachable = int((~torch.isfinite(env.geodesic(starts.cpu(), goals.cpu()))).sum())
+    if unreachable:
+        raise EvalConfigError(f"{unreachable} of {len(starts)} (start, goal) pairs cannot be reached in this maze (its free "
+                              "space is not connected): train on a connected map, or give pairs=uniform within one part")
+    return env, starts, goals
+
+
+def _planner(cfg: DictConfig, agent, env) -> tuple[Planner, Budget]:
+    """The planner set up on the agent, and the per-solve budget; a bad value is the user's to change."""
+    try:
+        planner = make_planner(cfg.planner)
+        budget = Budget(cfg.budget.max_time, cfg.budget.max_iterations)
+        planner.setup(PlanningContext(agent, goal_valid=env.is_free))
+    except (ValueError, TypeError) as e:
+        raise EvalConfigError(f"planner={cfg.planner.name}: {e}") from None
+    return planner, budget
+
+
+def _report(cfg, run_cfg, source: str, env, starts, goals, ex, wall: float, setup_time: float) -> dict:
+    geo = env.geodesic(starts.cpu(), goals.cpu())
+    summary = summarize(ex, geo, list(cfg.buckets))
+    summary["wall_time_s"], summary["setup_time_s"] = wall, setup_time
+    return {
+        "planner": cfg.planner.name, "label": _label(cfg), "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
+        "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
+        "summary": summary,
+        "episodes": {
+            "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
+            "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
+            "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
+            "outcome": ex.outcome, "replans": ex.replans.tolist(), "walked": _walked(ex),
+            "waypoints": [p.waypoints.tolist() for p in ex.plans],
+        },
+    }
+
+
+def _write_json(report: dict, path: Path) -> Path:
+    """Written whole or not at all (a temporary file, then a rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    tmp.replace(path)
+    return path
+
+
+def _log_summary(tracker, s: dict, path: Path) -> None:
+    tracker.log_metrics({k: v for k, v in s.items() if isinstance(v, int | float)}, step=0)
+    for j, b in enumerate(s["success_by_distance"]):
+        if b["success_rate"] is not None:
+            tracker.log_metrics({"success_by_distance": b["success_rate"]}, step=j)
+    tracker.log_artifact(path)
 
 
 def _label(cfg: DictConfig) -> str:
@@ -178,27 +193,45 @@ def _tracker(cfg: DictConfig, source: str, env_name: str):
     return MlflowTracker(tracking_uri=cfg.logger.tracking_uri, **kw)
 
 
-def _recorder(cfg: DictConfig, env, agent, planner: Planner, starts, goals, out_dir: Path, run_id: str | None):
-    """``viz=rerun``: the evaluation's recording (Q-maps for the first goal, then per recorded
-    episode the tree or roadmap, the rejected samples, the plan and the walked path)."""
-    if cfg.viz.backend == "none":
-        return None, None
-    from analysis.qmap_probe import QMapProbe
-    from analysis.rerun_viz import RerunRecorder
+class EvalRecording:
+    """``viz=rerun``: the evaluation's recording. Q-maps for the first goal; then, per recorded
+    episode, the tree or roadmap, the rejected samples and the plan (``on_plan``, called by the
+    executor), and at the end the walked paths and a PNG of episode 0 (``finish``)."""
 
-    rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id,
-                        to_cells=env.to_cells, walls_3d=env.wall_boxes() if hasattr(env, "wall_boxes") else None, curves=False)
-    rec.first_plan_data = None
-    probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell), env.to_cells, env.from_cells)
-    rec.log_geodesic(probe.geodesic)
-    q, corr = probe(agent)
-    rec.log_qmaps(None, q, goals[0].cpu(), corr)  # static: visible beside the trees on the plan_step timeline
-    n = int(cfg.viz.episodes)
+    def __init__(self, recorder, starts, goals, episodes: int):
+        self.recorder, self.starts, self.goals, self.episodes = recorder, starts, goals, episodes
+        self.first_plan_data = None
 
-    def on_plan(b, plan, planner_):
-        if b == 0 and rec.first_plan_data is None:
-            rec.first_plan_data = planner_.planner_data()
-        if b < n:
-            rec.log_plan(b, starts[b].cpu(), goals[b].cpu(), planner_.planner_data(), plan.waypoints, tree=planner_.name == "rrt")
+    @classmethod
+    def make(cls, cfg: DictConfig, env, agent, starts, goals, out_dir: Path, run_id: str | None) -> EvalRecording | None:
+        if cfg.viz.backend == "none":
+            return None
+        from analysis.qmap_probe import QMapProbe
+        from analysis.rerun_viz import RerunRecorder
 
-    return rec, on_plan
+        rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, agent.H, int(cfg.viz.per_cell), recording_id=run_id,
+                            to_cells=env.to_cells, walls_3d=env.wall_boxes() if hasattr(env, "wall_boxes") else None,
+                            curves=False)
+        probe = QMapProbe(env.walls, goals[0].cpu(), env.geodesic, int(cfg.viz.per_cell), env.to_cells, env.from_cells)
+        rec.log_geodesic(probe.geodesic)
+        q, corr = probe(agent)
+        rec.log_qmaps(None, q, goals[0].cpu(), corr)  # static: visible beside the trees on the plan_step timeline
+        return cls(rec, starts, goals, int(cfg.viz.episodes))
+
+    def on_plan(self, b: int, plan, planner: Planner) -> None:
+        if b == 0 and self.first_plan_data is None:
+            self.first_plan_data = planner.planner_data()
+        if b < self.episodes:
+            self.recorder.log_plan(b, self.starts[b].cpu(), self.goals[b].cpu(), planner.planner_data(), plan.waypoints,
+                                   tree=planner.name == "rrt")
+
+    def finish(self, tracker, env, starts, ex, out_dir: Path, label: str) -> None:
+        from analysis.plan_plot import plan_figure
+
+        for b in range(min(len(starts), self.episodes)):
+            self.recorder.log_path(b, ex.trajectory[:, b], bool(ex.success[b]), ex.states[:, b])
+        tracker.log_artifact(self.recorder.close())
+        png = plan_figure(env.walls, self.first_plan_data, starts[0], ex.plans[0].waypoints, ex.trajectory[:, 0],
+                          bool(ex.success[0]), out_dir / "plan_episode0.png", f"{label}: episode 0, {ex.status[0]}, {ex.outcome[0]}",
+                          to_cells=env.to_cells)
+        tracker.log_artifact(png)
