@@ -1,36 +1,49 @@
-"""Env names a config can give (``env.name``) and how each is built from its ``env`` config group.
+"""Env names a config can give (``env.name``) and how each is built from its settings.
 
-A builder takes the env config (a mapping), the number of parallel envs, the episode limit, a
-seed and a device; ``KIND[name]`` says which family of config values it reads.
+``build_env(name, settings, num_envs, max_steps, seed, device)`` passes the settings (the ``env``
+config as a plain mapping) to the env's constructor by name: ``map`` is the constructor's
+``maze``, lists become tuples, ``name`` and ``test_pairs`` are the recipe's; every default lives in
+the constructor. ``KIND[name]`` says which family of settings an env reads.
 """
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Mapping
+from typing import Any
+
 from envs.names import PAIRS
 
-__all__ = ["ENVS", "KIND", "PAIRS"]
+__all__ = ["ENVS", "KIND", "PAIRS", "build_env"]
 
-
-def make_point_maze(e, num_envs, max_steps, seed, device):
-    from envs.point_maze import PointMazeEnv
-
-    return PointMazeEnv(maze=list(e["map"]), resize_factor=e["resize_factor"], num_envs=num_envs, max_steps=max_steps,
-                        goal_threshold=e["goal_threshold"], n_substeps=e["n_substeps"], action_noise=e["action_noise"],
-                        seed=seed, device=device)
-
-
-def make_ant_maze(e, num_envs, max_steps, seed, device):
-    from envs.ant_maze import CELL, AntMazeEnv
-
-    return AntMazeEnv(maze=list(e["map"]), num_envs=num_envs, max_steps=max_steps, goal_threshold=e["goal_threshold"],
-                      subgoal_threshold=tuple(e["subgoal_threshold"]), frame_skip=e["frame_skip"],
-                      timestep=e["timestep"], pairs=e["pairs"],
-                      start_margin=e["start_margin"], goal_margin=e["goal_margin"], max_speed=e["max_speed"],
-                      subgoal_height=tuple(e.get("subgoal_height", (0.0, 1.0))), subgoal_speed=e.get("subgoal_speed", 3.0),
-                      gear=e["gear"], fail_up=e.get("fail_up", 0.0), fail_height=e.get("fail_height"),
-                      cell=e.get("cell", CELL),
-                      seed=seed, device=device)
-
-
-ENVS = {"four_rooms": make_point_maze, "point_maze": make_point_maze, "ant": make_ant_maze, "ant_reacher": make_ant_maze}
 KIND = {"four_rooms": "point", "point_maze": "point", "ant": "ant", "ant_reacher": "ant"}
+ENVS = tuple(KIND)
+_NOT_SETTINGS = ("name", "test_pairs")  # chosen by the recipe, not given to the env
+
+
+def _env_class(name: str):
+    if KIND[name] == "point":
+        from envs.point_maze import PointMazeEnv
+
+        return PointMazeEnv
+    from envs.ant_maze import AntMazeEnv
+
+    return AntMazeEnv
+
+
+def build_env(name: str, settings: Mapping[str, Any], num_envs: int, max_steps: int, seed: int, device):
+    """The batched env ``name`` with ``settings``; an unknown setting is an error that names it."""
+    if name not in KIND:
+        raise ValueError(f"unknown env.name {name!r}: pick one of {sorted(KIND)}")
+    cls = _env_class(name)
+    accepted = set(inspect.signature(cls.__init__).parameters) - {"self"}
+    kwargs = {}
+    for key, value in settings.items():
+        if key in _NOT_SETTINGS:
+            continue
+        arg = "maze" if key == "map" else key
+        if arg not in accepted:
+            raise ValueError(f"env.{key} is not a setting of {cls.__name__}: drop it (its settings: {sorted(accepted)})")
+        kwargs[arg] = tuple(value) if isinstance(value, list | tuple) else value
+    kwargs.update(num_envs=num_envs, max_steps=max_steps, seed=seed, device=device)
+    return cls(**kwargs)

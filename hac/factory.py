@@ -8,8 +8,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import Compose, InitTracker, TensorDictPrimer, TransformedEnv
 
-from envs.registry import ENVS
+from envs.registry import build_env
 from hac.agent import HACAgent
+from hac.errors import ConfigError
 from hac.layer import HACLayer
 from hac.loss import LossConfig
 from hac.policy import Exploration, HierarchicalPolicy
@@ -34,10 +35,13 @@ def updates_per_layer(cfg: DictConfig) -> list[int]:
 
 def make_env(cfg: DictConfig, num_envs: int, seed: int, test: bool = False):
     """The batched env; ``test``: the one test pairs are drawn from, with ``env.test_pairs`` when set."""
-    e = cfg.env
-    if test and e.get("test_pairs") is not None:
-        e = OmegaConf.merge(e, {"pairs": e.test_pairs})
-    return ENVS[cfg.env.name](e, num_envs=num_envs, max_steps=episode_limit(cfg), seed=seed, device=cfg.device)
+    settings = OmegaConf.to_container(cfg.env, resolve=True)
+    if test and settings.get("test_pairs") is not None:
+        settings["pairs"] = settings["test_pairs"]
+    try:
+        return build_env(cfg.env.name, settings, num_envs, episode_limit(cfg), seed, cfg.device)
+    except ValueError as e:  # the env refused one of the settings given: the user's to change
+        raise ConfigError(str(e)) from None
 
 
 def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:

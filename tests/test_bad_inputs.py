@@ -50,6 +50,8 @@ TRAIN = [  # overrides, what the message must say
     (["env.map=['00','000']"], "make all rows equally long"),
     (["env.map=['0x0']"], "use '0' or '.' (free), '1' or '#' (wall)"),
     (["env.goal_threshold=0"], "env.goal_threshold must be > 0"),
+    (["+env.wall_height=3"], "env.wall_height is not a setting of PointMazeEnv: drop it"),
+    (["env=ant", "layers=2", "env.subgoal_height=[0.8,0.3]"], "subgoal_height must be"),
     (["env.resize_factor=0"], "env.resize_factor must be an integer >= 1"),
     (["agent.H=0"], "agent.H must be an integer >= 1"),
     (["agent.algo=sac"], "agent.algo must be one of"),
