@@ -36,22 +36,26 @@ def make_planner(p: DictConfig) -> Planner:
 
 
 def load_agent(cfg: DictConfig, out_dir: Path):
-    """The agent and the config of its env: the oracle (``agent=oracle``) or a trained checkpoint
-    (whose own saved config gives env, layers and agent)."""
-    if cfg.agent.get("oracle", False):
-        if cfg.checkpoint is not None:
-            raise EvalConfigError("agent=oracle needs no checkpoint: drop checkpoint=... or pick a trained agent")
-        if int(cfg.layers) < 1:
-            raise EvalConfigError(f"layers must be >= 1, got {cfg.layers}")
-        run_cfg = OmegaConf.create({"env": OmegaConf.to_container(cfg.env), "agent": {"H": cfg.agent.H},
-                                    "layers": cfg.layers, "device": cfg.device})
-        env = make_env(run_cfg, 1, cfg.seed)
-        a = cfg.agent
-        agent = OracleAgent(env, int(cfg.layers), int(a.H), a.corner_margin, a.reach_fraction, a.buffer_states, cfg.seed)
-        if not agent.executable:
-            raise EvalConfigError(f"agent=oracle has no gait for env={cfg.env.name} (it scripts the critics, not the "
-                                  "joints): evaluate a trained checkpoint=<...> there, or the oracle on a point maze")
-        return agent, run_cfg, "oracle"
+    """The agent and the config of its env, by ``agent.kind``: ``oracle`` (``agent=oracle``, built from
+    this config's env) or ``hac``, a trained checkpoint (whose own saved config gives env, layers and agent)."""
+    return AGENT_KINDS[cfg.agent.get("kind", "hac")](cfg, out_dir)
+
+
+def _oracle_agent(cfg: DictConfig, out_dir: Path):
+    if cfg.checkpoint is not None:
+        raise EvalConfigError("agent=oracle needs no checkpoint: drop checkpoint=... or pick a trained agent")
+    run_cfg = OmegaConf.create({"env": OmegaConf.to_container(cfg.env), "agent": {"H": cfg.agent.H},
+                                "layers": cfg.layers, "device": cfg.device})
+    env = make_env(run_cfg, 1, cfg.seed)
+    a = cfg.agent
+    agent = OracleAgent(env, int(cfg.layers), int(a.H), a.corner_margin, a.reach_fraction, a.buffer_states, cfg.seed)
+    if not agent.executable:
+        raise EvalConfigError(f"agent=oracle has no gait for env={cfg.env.name} (it scripts the critics, not the "
+                              "joints): evaluate a trained checkpoint=<...> there, or the oracle on a point maze")
+    return agent, run_cfg, "oracle"
+
+
+def _trained_agent(cfg: DictConfig, out_dir: Path):
     if cfg.checkpoint is None:
         raise EvalConfigError("give checkpoint=<file or MLflow run id> of a trained agent, or evaluate agent=oracle")
     uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
@@ -66,6 +70,9 @@ def load_agent(cfg: DictConfig, out_dir: Path):
         layer.buffer.load_state_dict(buf)
     agent.eval()
     return agent, run_cfg, str(cfg.checkpoint)
+
+
+AGENT_KINDS = {"hac": _trained_agent, "oracle": _oracle_agent}  # agent.kind -> (agent, its run config, source)
 
 
 def query_pairs(cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,6 +8,7 @@ from envs.registry import ENVS, KIND, PAIRS
 from hac.errors import ConfigError
 
 ALGOS = ("ddpg", "td3")
+AGENT_KINDS = ("hac", "oracle")  # what ``agent.kind`` may name (``analysis.evaluate_run.AGENT_KINDS`` builds each)
 STRATEGIES = ("future", "final", "final_future")  # hindsight goals (``hac.transitions.HindsightGoals``)
 
 __all__ = ["ALGOS", "STRATEGIES", "ConfigError", "validate"]
@@ -101,6 +102,7 @@ def _check_env(e: DictConfig) -> None:
 
 def _check_agent_and_training(cfg: DictConfig) -> None:
     a = cfg.agent
+    _require(a.get("kind", "hac") == "hac", f"agent={a.get('kind')} is not trained: it is for evaluate.py (train agent=hac or agent=td3)")
     _require(isinstance(a.get("relative_inputs", False), bool),
              f"agent.relative_inputs must be true or false, got {a.get('relative_inputs')!r}")
     _require(_is_int(a.H) and a.H >= 1, f"agent.H must be an integer >= 1, got {a.H!r}")
@@ -185,5 +187,7 @@ def validate_evaluation(cfg: DictConfig) -> None:
     _require(len(edges) >= 2 and all(isinstance(e, (int, float)) for e in edges) and edges == sorted(edges),
              f"buckets must be >= 2 increasing distance edges, got {edges!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
-    if cfg.checkpoint is None and cfg.agent.get("oracle", False):
+    kind = cfg.agent.get("kind", "hac")
+    _require(kind in AGENT_KINDS, f"agent.kind must be one of {AGENT_KINDS} (agent=hac or agent=oracle), got {kind!r}")
+    if cfg.checkpoint is None and kind == "oracle":
         _check_env(cfg.env)  # the oracle's env comes from this config (a checkpoint brings its own)

@@ -54,6 +54,7 @@ TRAIN = [  # overrides, what the message must say
     (["env=ant", "layers=2", "env.subgoal_height=[0.8,0.3]"], "subgoal_height must be"),
     (["env.resize_factor=0"], "env.resize_factor must be an integer >= 1"),
     (["agent.H=0"], "agent.H must be an integer >= 1"),
+    (["agent=oracle"], "agent=oracle is not trained: it is for evaluate.py"),
     (["agent.algo=sac"], "agent.algo must be one of"),
     (["agent.gamma=1.5"], "agent.gamma must be in (0, 1]"),
     (["agent.exploration.random_prob=2"], "is a probability: give a value in [0, 1]"),
@@ -91,6 +92,7 @@ EVALUATE = [
     (["agent=oracle", "env.map=['010','111','000']"], "free space is not connected"),
     (["agent=oracle", "env=ant"], "has no gait for env=ant"),
     (["agent=oracle", "checkpoint=x.pt"], "needs no checkpoint"),
+    (["agent.kind=magic"], "agent.kind must be one of"),
     (["checkpoint=null"], "give checkpoint=<file or MLflow run id>"),
     (["checkpoint=missing/x.pt"], "no such checkpoint file"),
     (["checkpoint={text}", "logger=none"], "is not a readable checkpoint"),
@@ -136,8 +138,9 @@ def test_the_catalogue_is_long_enough():
     ("train.py", ["layers=0"], "error: layers must be an integer >= 1, got 0"),
     ("evaluate.py", ["agent=oracle", "execute.max_steps=0"], "error: execute.max_steps must be null or an integer >= 1"),
 ])
-def test_the_command_line_prints_the_message_alone(script, args, message):
-    out = subprocess.run([sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+def test_the_command_line_prints_the_message_alone(script, args, message, tmp_path):
+    out = subprocess.run([sys.executable, script, *args, f"hydra.run.dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
     assert out.returncode == 2
     assert out.stderr.strip() == message + out.stderr.strip()[len(message):] and "\n" not in out.stderr.strip()
     assert "Traceback" not in out.stderr + out.stdout

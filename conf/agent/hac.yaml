@@ -1,5 +1,6 @@
 # HAC layers (Levy et al. 2019) with the changes that make FourRooms train reliably on a laptop CPU.
 # agent=hac_original gives the original code's settings.
+kind: hac            # trained (a checkpoint); agent=oracle: the exact analytic agent
 H: 5                 # actions per layer window
 algo: ddpg           # ddpg | td3
 n_critics: 1         # critic ensemble size
