@@ -57,12 +57,15 @@ def run_job(fn, cfg, out_dir, check=None):
     """
     from hac.errors import ConfigError
 
+    def job():
+        if check is not None:
+            check(cfg)
+        return fn(cfg, out_dir)
+
     info = job_sweep_info()
     if info is None:
         try:
-            if check is not None:
-                check(cfg)
-            return fn(cfg, out_dir)
+            return job()
         except ConfigError as e:
             print(f"error: {e}", file=sys.stderr, flush=True)
             sys.exit(2)
@@ -72,9 +75,7 @@ def run_job(fn, cfg, out_dir, check=None):
             print(e, file=sys.stderr, flush=True)
             sys.exit(e.exit_code)
     try:
-        if check is not None:
-            check(cfg)
-        return fn(cfg, out_dir)
+        return job()
     except Exception as e:  # noqa: BLE001 - one bad job must not stop the sweep
         msg = f"error: {e}" if isinstance(e, ConfigError) else traceback.format_exc()
         Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -138,7 +139,7 @@ class SweepCallback(Callback):
 
                 summary = summarize_sweep(self.parent.run_id, Path(config.hydra.sweep.dir), self.parent.uri, parent=self.parent)
                 print(summary["table"])
-                if summary["failed"] or FAILED_JOBS:
+                if summary["failed"]:
                     status = "FAILED"
         except BaseException:
             status = "FAILED"

@@ -83,8 +83,7 @@ class MlflowTracker:
         have = {m.step for m in self.client.get_metric_history(self.run_id, key)}
         now = int(time.time() * 1000)
         missing = [self._metric_cls(key, float(v), now, int(step)) for step, v in points if int(step) not in have]
-        for i in range(0, len(missing), 1000):
-            self.client.log_batch(self.run_id, metrics=missing[i : i + 1000])
+        self._log_batch(missing)
         return len(missing)
 
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
@@ -94,9 +93,12 @@ class MlflowTracker:
             self.flush()
 
     def flush(self) -> None:
-        for i in range(0, len(self._pending), 1000):
-            self.client.log_batch(self.run_id, metrics=self._pending[i : i + 1000])
+        self._log_batch(self._pending)
         self._pending = []
+
+    def _log_batch(self, metrics: list) -> None:
+        for i in range(0, len(metrics), 1000):  # MLflow takes at most 1000 metrics a call
+            self.client.log_batch(self.run_id, metrics=metrics[i : i + 1000])
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         self.client.log_artifact(self.run_id, str(path), artifact_path)
@@ -115,10 +117,10 @@ PID_TAG, HOST_TAG, START_TAG = "hac.pid", "hac.host", "hac.pid_start"
 def _process_start(pid: int) -> str:
     """When process ``pid`` started (clock ticks since boot, from /proc), or "" where unknown: a pid
     reused by a later process has another start time."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
-    except (OSError, IndexError):
-        return ""
+    from hac.lifeline import proc_stat
+
+    fields = proc_stat(pid)
+    return fields[19] if fields is not None and len(fields) > 19 else ""
 
 
 def process_tags() -> dict[str, str]:

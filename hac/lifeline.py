@@ -26,17 +26,26 @@ def exit_with_parent(parent_pid: int, poll: float = 0.5) -> None:
     threading.Thread(target=watch, name="hac-lifeline", daemon=True).start()
 
 
+def proc_stat(pid: int) -> list[str] | None:
+    """The fields of ``/proc/<pid>/stat`` after the command name (state first, then the parent pid,
+    ...; the start time is field 19), or None where there is no such process or no /proc."""
+    from pathlib import Path
+
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+
+
 def descendants(pid: int) -> list[int]:
     """Every live descendant of ``pid`` (from /proc; [] where there is none)."""
     from pathlib import Path
 
     parent_of = {}
     for d in Path("/proc").iterdir() if Path("/proc").is_dir() else ():
-        if d.name.isdigit():
-            try:
-                parent_of[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
+        fields = proc_stat(int(d.name)) if d.name.isdigit() else None
+        if fields is not None and fields[1].isdigit():
+            parent_of[int(d.name)] = int(fields[1])
     out, todo = [], [pid]
     while todo:
         p = todo.pop()
@@ -48,10 +57,5 @@ def descendants(pid: int) -> list[int]:
 
 def alive(pid: int) -> bool:
     """Whether ``pid`` runs (a zombie has ended; from /proc)."""
-    from pathlib import Path
-
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+    fields = proc_stat(pid)
+    return fields is not None and fields[0] != "Z"

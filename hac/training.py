@@ -88,6 +88,8 @@ class TestRuns:
     takes the wall time at which the result arrived, and ``best.pt`` holds the weights tested
     (with the optimiser state of that later moment)."""
 
+    __test__ = False  # not a pytest test class, whatever its name
+
     env: Any
     starts: torch.Tensor
     goals: torch.Tensor

@@ -116,18 +116,20 @@ def _run(files, config, overrides, tmp_path, capsys):
     return stop.value.code, lines, err
 
 
-@pytest.mark.parametrize("overrides, message", TRAIN)
-def test_training_input(files, overrides, message, tmp_path, capsys):
-    code, lines, err = _run(files, "train", overrides, tmp_path, capsys)
+def _says_only(files, config, overrides, message, tmp_path, capsys) -> None:
+    code, lines, err = _run(files, config, overrides, tmp_path, capsys)
     assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
     assert message in lines[0] and "Traceback" not in err
+
+
+@pytest.mark.parametrize("overrides, message", TRAIN)
+def test_training_input(files, overrides, message, tmp_path, capsys):
+    _says_only(files, "train", overrides, message, tmp_path, capsys)
 
 
 @pytest.mark.parametrize("overrides, message", EVALUATE)
 def test_evaluation_input(files, overrides, message, tmp_path, capsys):
-    code, lines, err = _run(files, "evaluate", overrides, tmp_path, capsys)
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
-    assert message in lines[0] and "Traceback" not in err
+    _says_only(files, "evaluate", overrides, message, tmp_path, capsys)
 
 
 def test_the_catalogue_is_long_enough():
