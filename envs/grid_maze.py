@@ -10,6 +10,8 @@ from collections.abc import Sequence
 
 import torch
 
+from envs.maze_rows import check_rows
+
 # "Search on the Replay Buffer"'s FourRooms layout (1 = wall), rows top to bottom.
 FOUR_ROOMS: tuple[str, ...] = (
     "00000100000",
@@ -35,24 +37,10 @@ def parse_maze(rows: Sequence[str], resize_factor: int = 1) -> torch.Tensor:
     """
     if resize_factor < 1:
         raise ValueError(f"resize_factor must be >= 1, got {resize_factor}")
-    if len(rows) == 0:
-        raise ValueError("maze map is empty: give at least one row of '0' (free) / '1' (wall)")
-    width = len(rows[0])
-    grid = []
-    for r, row in enumerate(rows):
-        if len(row) != width:
-            raise ValueError(
-                f"maze row {r} has {len(row)} cells, row 0 has {width}: all rows must be equally long"
-            )
-        bad = set(row) - set("01#.")
-        if bad:
-            raise ValueError(f"maze row {r} has characters {sorted(bad)}; use '0' or '.' (free), '1' or '#' (wall)")
-        grid.append([c in "1#" for c in row])
+    check_rows(rows)
+    grid = [[c in "1#" for c in row] for row in rows]
     walls = torch.tensor(grid, dtype=torch.bool)
-    walls = walls.repeat_interleave(resize_factor, 0).repeat_interleave(resize_factor, 1)
-    if bool(walls.all()):
-        raise ValueError("maze map has no free cell")
-    return walls
+    return walls.repeat_interleave(resize_factor, 0).repeat_interleave(resize_factor, 1)
 
 
 def is_free(walls: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:

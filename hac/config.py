@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, ListConfig
 
+from envs.maze_rows import check_rows
 from envs.registry import ENVS, KIND, PAIRS
 from hac.errors import ConfigError
 
@@ -39,28 +40,10 @@ def _check_device(cfg: DictConfig) -> None:
 def check_map(rows) -> None:
     """A maze map: equally long rows of quoted strings of '0' / '.' (free) and '1' / '#' (wall), whose
     free cells are all connected (else pairs across the parts could never be reached)."""
-    rows = list(rows) if isinstance(rows, (list, tuple, ListConfig)) else None
-    _require(rows is not None and len(rows) >= 1, "env.map must be a list of rows, e.g. [\"0010\", \"0000\"]")
-    for r, row in enumerate(rows):
-        _require(isinstance(row, str), f"env.map row {r} is {row!r}, not a string: quote every row (\"0101\"; unquoted, "
-                                       "YAML / Hydra read 0101 as a number)")
-        _require(len(row) == len(rows[0]), f"env.map row {r} has {len(row)} cells, row 0 has {len(rows[0])}: make all rows equally long")
-        bad = sorted(set(row) - set("01#."))
-        _require(not bad, f"env.map row {r} has characters {bad}: use '0' or '.' (free), '1' or '#' (wall)")
-    free = {(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch in "0."}
-    _require(bool(free), "env.map has no free cell")
-    seen, todo = set(), [min(free)]
-    while todo:
-        cell = todo.pop()
-        if cell in seen:
-            continue
-        seen.add(cell)
-        r, c = cell
-        todo += [n for n in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)) if n in free and n not in seen]
-    cut = sorted(free - seen)
-    if cut:
-        raise ConfigError(f"env.map's free space is not connected: cell (row, col) {cut[0]} cannot be reached from "
-                          f"{min(free)} ({len(cut)} of {len(free)} free cells are cut off): open a door or fill the cut-off part with '1'")
+    try:
+        check_rows(list(rows) if isinstance(rows, ListConfig) else rows, "env.map", connected=True)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 def validate(cfg: DictConfig) -> None:
