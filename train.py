@@ -6,9 +6,14 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from hac.config import register_resolvers
+
+register_resolvers()  # before Hydra composes the config here (and again in main: a joblib job process runs main alone)
+
 
 @hydra.main(config_path="conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float:
+    register_resolvers()
     from analysis.sweep_tracking import run_job
     from hac.config import validate
 

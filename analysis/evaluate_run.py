@@ -11,13 +11,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from analysis.sweep_tracking import tracker_kwargs
 from analysis.tracking import MlflowTracker, NullTracker, resolve_checkpoint
+from envs.registry import EnvSpec
 from hac.checkpoint import TRAINING_KEYS, load_checkpoint
 from hac.config import validate_evaluation
 from hac.errors import ConfigError
 from hac.evaluator import make_test_pairs
-from hac.factory import episode_limit, make_agent, make_env, with_policy_state
+from hac.factory import agent_from_checkpoint, build_checked, env_spec
 from hac.oracle import OracleAgent
 from hac.policy import HierarchicalPolicy
+from hac.specs import with_policy_state
 from planners import PLANNERS
 from planners.base import Budget, Planner, PlanningContext
 from planners.comparison import cross_room_pairs, summarize
@@ -36,7 +38,7 @@ def make_planner(p: DictConfig) -> Planner:
 
 
 def load_agent(cfg: DictConfig, out_dir: Path):
-    """The agent and the config of its env, by ``agent.kind``: ``oracle`` (``agent=oracle``, built from
+    """``(agent, its env's EnvSpec, source)`` by ``agent.kind``: ``oracle`` (``agent=oracle``, built from
     this config's env) or ``hac``, a trained checkpoint (whose own saved config gives env, layers and agent)."""
     return AGENT_KINDS[cfg.agent.get("kind", "hac")](cfg, out_dir)
 
@@ -44,15 +46,14 @@ def load_agent(cfg: DictConfig, out_dir: Path):
 def _oracle_agent(cfg: DictConfig, out_dir: Path):
     if cfg.checkpoint is not None:
         raise EvalConfigError("agent=oracle needs no checkpoint: drop checkpoint=... or pick a trained agent")
-    run_cfg = OmegaConf.create({"env": OmegaConf.to_container(cfg.env), "agent": {"H": cfg.agent.H},
-                                "layers": cfg.layers, "device": cfg.device})
-    env = make_env(run_cfg, 1, cfg.seed)
+    spec = env_spec(cfg)  # this config's env, agent.H and layers
+    env = build_checked(spec, 1, cfg.seed)
     a = cfg.agent
     agent = OracleAgent(env, int(cfg.layers), int(a.H), a.corner_margin, a.reach_fraction, a.buffer_states, cfg.seed)
     if not agent.executable:
         raise EvalConfigError(f"agent=oracle has no gait for env={cfg.env.name} (it scripts the critics, not the "
                               "joints): evaluate a trained checkpoint=<...> there, or the oracle on a point maze")
-    return agent, run_cfg, "oracle"
+    return agent, spec, "oracle"
 
 
 def _trained_agent(cfg: DictConfig, out_dir: Path):
@@ -61,18 +62,11 @@ def _trained_agent(cfg: DictConfig, out_dir: Path):
     uri = cfg.logger.get("tracking_uri") if cfg.logger.backend == "mlflow" else None
     path = resolve_checkpoint(str(cfg.checkpoint), out_dir, uri, "checkpoint", ("checkpoints/best.pt", "checkpoints/last.pt"))
     state = load_checkpoint(path, map_location=cfg.device, required=TRAINING_KEYS)
-    run_cfg = OmegaConf.create(state["config"])
-    run_cfg.device = cfg.device
-    env = make_env(run_cfg, 1, cfg.seed)
-    agent = make_agent(run_cfg, env.spaces, int(run_cfg.seed))
-    agent.load_state_dict(state["agent"])
-    for layer, buf in zip(agent.layers, state.get("buffers", [])):
-        layer.buffer.load_state_dict(buf)
-    agent.eval()
-    return agent, run_cfg, str(cfg.checkpoint)
+    agent, spec = agent_from_checkpoint(state, cfg.device)
+    return agent, spec, str(cfg.checkpoint)
 
 
-AGENT_KINDS = {"hac": _trained_agent, "oracle": _oracle_agent}  # agent.kind -> (agent, its run config, source)
+AGENT_KINDS = {"hac": _trained_agent, "oracle": _oracle_agent}  # agent.kind -> (agent, its env spec, source)
 
 
 def query_pairs(cfg: DictConfig, env) -> tuple[torch.Tensor, torch.Tensor]:
@@ -93,10 +87,10 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     validate_evaluation(cfg)
     torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
-    agent, run_cfg, source = load_agent(cfg, out_dir)
-    tracker = _tracker(cfg, source, run_cfg.env.name)
+    agent, spec, source = load_agent(cfg, out_dir)
+    tracker = _tracker(cfg, source, spec.name)
     try:  # from here on a failure closes the MLflow run as FAILED
-        env, starts, goals = _queries(cfg, run_cfg)
+        env, starts, goals = _queries(cfg, spec)
         planner, budget = _planner(cfg, agent, env)
         rec = EvalRecording.make(cfg, env, agent, starts, goals, out_dir, tracker.run_id)
         rng = torch.Generator().manual_seed(cfg.seed)
@@ -108,7 +102,7 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
                      stuck_window=x.stuck_window, stuck_radius=x.stuck_radius,
                      reset_on_waypoint=x.get("reset_on_waypoint", True), progress=cfg.progress,
                      on_plan=rec.on_plan if rec is not None else None)
-        report = _report(cfg, run_cfg, source, env, starts, goals, ex, time.perf_counter() - t0, setup_time)
+        report = _report(cfg, spec.name, agent.k, source, env, starts, goals, ex, time.perf_counter() - t0, setup_time)
         path = _write_json(report, Path(cfg.out) if cfg.out else out_dir / "evaluation.json")
         _log_summary(tracker, report["summary"], path)
         if rec is not None:
@@ -120,11 +114,12 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
     return report
 
 
-def _queries(cfg: DictConfig, run_cfg: DictConfig):
+def _queries(cfg: DictConfig, spec: EnvSpec):
     """One env per query, with the episode limit of ``execute.max_steps`` (else the run's), and the
     seeded pairs, all reachable."""
-    limit = int(cfg.execute.max_steps) if cfg.execute.max_steps is not None else episode_limit(run_cfg)
-    env = make_env(OmegaConf.merge(run_cfg, {"env": {"max_steps": limit}}), int(cfg.episodes), cfg.seed + 7)
+    if cfg.execute.max_steps is not None:
+        spec = spec.with_max_steps(cfg.execute.max_steps)
+    env = build_checked(spec, int(cfg.episodes), cfg.seed + 7)
     starts, goals = query_pairs(cfg, env)
     unreachable = int((~torch.isfinite(env.geodesic(starts.cpu(), goals.cpu()))).sum())
     if unreachable:
@@ -144,12 +139,12 @@ def _planner(cfg: DictConfig, agent, env) -> tuple[Planner, Budget]:
     return planner, budget
 
 
-def _report(cfg, run_cfg, source: str, env, starts, goals, ex, wall: float, setup_time: float) -> dict:
+def _report(cfg, env_name: str, layers: int, source: str, env, starts, goals, ex, wall: float, setup_time: float) -> dict:
     geo = env.geodesic(starts.cpu(), goals.cpu())
     summary = summarize(ex, geo, list(cfg.buckets))
     summary["wall_time_s"], summary["setup_time_s"] = wall, setup_time
     return {
-        "planner": cfg.planner.name, "label": _label(cfg), "agent": source, "env": run_cfg.env.name, "layers": int(run_cfg.layers),
+        "planner": cfg.planner.name, "label": _label(cfg), "agent": source, "env": env_name, "layers": layers,
         "pairs": cfg.pairs, "pair_seed": cfg.pair_seed, "config": OmegaConf.to_container(cfg, resolve=True),
         "summary": summary,
         "episodes": {

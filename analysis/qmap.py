@@ -12,7 +12,7 @@ import torch
 from analysis.evaluate_run import load_agent
 from analysis.qmap_probe import QMapProbe, default_qmap_goal, qmap_figure
 from analysis.rerun_viz import RerunRecorder
-from hac.factory import make_env
+from hac.factory import build_checked
 
 
 def qmap_from_config(cfg, out_dir: str | Path) -> dict:
@@ -22,12 +22,12 @@ def qmap_from_config(cfg, out_dir: str | Path) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.num_threads)
-    agent, run_cfg, source = load_agent(cfg, out_dir)
-    env = make_env(run_cfg, 1, cfg.seed)
+    agent, spec, source = load_agent(cfg, out_dir)
+    env = build_checked(spec, 1, cfg.seed)
     goal = torch.tensor(list(cfg.goal), dtype=torch.float32) if cfg.goal is not None else default_qmap_goal(env)
     probe = QMapProbe(env.walls, goal, env.geodesic, int(cfg.per_cell), env.to_cells, env.from_cells)
     q, corr = probe(agent)
-    H = int(run_cfg.agent.H)
+    H = int(agent.H)
     png = qmap_figure(q, probe.geodesic, probe.goal_cells, H, probe.per_cell, out_dir / "qmaps.png", corr)
     rec = RerunRecorder(out_dir / "recording.rrd", env.walls, agent.k, H, probe.per_cell, to_cells=env.to_cells)
     rec.log_geodesic(probe.geodesic)
@@ -39,6 +39,10 @@ def qmap_from_config(cfg, out_dir: str | Path) -> dict:
 if __name__ == "__main__":
     import hydra
     from hydra.core.hydra_config import HydraConfig
+
+    from hac.config import register_resolvers
+
+    register_resolvers()
 
     @hydra.main(config_path="../conf", config_name="qmap", version_base="1.3")
     def _main(cfg) -> None:

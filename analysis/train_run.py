@@ -24,8 +24,8 @@ from hac.factory import (
     make_hindsight_goals,
     make_policy,
     updates_per_layer,
-    with_policy_state,
 )
+from hac.specs import with_policy_state
 from hac.training import Schedule, TestRuns, Trainer, TrainResult
 
 

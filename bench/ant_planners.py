@@ -24,6 +24,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 
 from analysis.compare import table  # noqa: E402
 from analysis.evaluate_run import evaluate_from_config  # noqa: E402
+from hac.config import register_resolvers  # noqa: E402
 
 SETTINGS = {
     "vanilla": ["planner=vanilla"],
@@ -57,6 +58,7 @@ SETTINGS = {
 
 
 def main() -> None:
+    register_resolvers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, help="a trained checkpoint (file or MLflow run id)")
     ap.add_argument("--only", nargs="+", default=None, choices=sorted(SETTINGS), help="settings to run (default: all)")

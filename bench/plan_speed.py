@@ -19,11 +19,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 import torch  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
 
 from envs.point_maze import PointMazeEnv  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
-from hac.factory import make_agent, make_env  # noqa: E402
+from hac.config import register_resolvers  # noqa: E402
+from hac.factory import agent_from_checkpoint, make_agent  # noqa: E402
 from hac.oracle import OracleAgent  # noqa: E402
 from planners import PLANNERS  # noqa: E402
 from planners.base import Budget, PlanningContext  # noqa: E402
@@ -81,6 +82,7 @@ def time_nearest(agent, env, sizes=(100, 1000, 10_000), loop_cap=1000):
 
 
 def main() -> None:
+    register_resolvers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--pairs", type=int, default=20)
@@ -94,17 +96,12 @@ def main() -> None:
     oracle = time_planners(OracleAgent(env, 3, 5), env, starts, goals, budget, 300)
     report = {"pairs": args.pairs, "budget_s": args.max_time, "oracle": oracle}
     if args.checkpoint:
-        state = load_checkpoint(args.checkpoint)
-        cfg = OmegaConf.create(state["config"])
-        tenv = make_env(cfg, 1, 0)
-        agent = make_agent(cfg, tenv.spaces, 0)
-        agent.load_state_dict(state["agent"])
-        for layer, buf in zip(agent.layers, state.get("buffers", [])):
-            layer.buffer.load_state_dict(buf)
+        agent, spec = agent_from_checkpoint(load_checkpoint(args.checkpoint), "cpu")
+        tenv = spec.build(1, 0)
         report["trained"] = time_planners(agent, tenv, starts, goals, budget, 1000)
     else:
-        cfg = OmegaConf.load(ROOT / "conf" / "agent" / "hac.yaml")
-        agent = make_agent(OmegaConf.create({"agent": cfg, "layers": 3, "device": "cpu"}), env.spaces, 0)
+        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):  # the default agent, untrained
+            agent = make_agent(compose("train", overrides=["layers=3"]), env.spaces, 0)
     report["nearest"] = time_nearest(agent, env)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))

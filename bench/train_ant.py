@@ -28,6 +28,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
+from hac.config import register_resolvers  # noqa: E402
 from hac.evaluator import make_test_pairs, run_test_episodes  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
@@ -55,23 +56,22 @@ def report(state: dict, overrides: list[str]) -> dict:
 def fresh_test(path: Path, n: int, seed: int) -> dict:
     """Test success of the checkpoint at ``path`` on ``n`` pairs drawn with ``seed`` by the run's test env
     (built as the run's own test process builds it)."""
-    import torch
     from omegaconf import OmegaConf
 
-    from hac.factory import _evaluator_setup, episode_limit
+    from hac.factory import acting_spec, evaluator_setup
 
     state = load_checkpoint(path)
-    cfg = state["config"]
-    torch.set_num_threads(int(cfg["num_threads"]))
-    policy, env = _evaluator_setup(cfg, n, int(cfg["seed"]) + 7)
+    spec = acting_spec(OmegaConf.create(state["config"]))
+    policy, env = evaluator_setup(spec, n, int(state["config"]["seed"]) + 7)
     policy.agent.load_state_dict(state["agent"])
     starts, goals = make_test_pairs(env.base_env.sample_pairs, n, seed)
-    res = run_test_episodes(policy, env, starts, goals, episode_limit(OmegaConf.create(cfg)))
+    res = run_test_episodes(policy, env, starts, goals, spec.env.max_steps)
     return {"checkpoint": str(path), "env_steps": state["counters"]["env_steps"], "pairs": n, "pair_seed": seed,
             "success": res.success_rate, "steps_mean": float(res.steps.float().mean())}
 
 
 def main() -> None:
+    register_resolvers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out-dir", default=str(ROOT / "outputs" / "ant_four_rooms"))
     ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "train_ant.json"))

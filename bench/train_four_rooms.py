@@ -22,6 +22,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from analysis.train_run import train_from_config  # noqa: E402
+from hac.config import register_resolvers  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 
@@ -34,6 +35,7 @@ def first_reach(curve, level):
 
 
 def main() -> None:
+    register_resolvers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "train_four_rooms.json"))

@@ -17,9 +17,11 @@ ROOT = Path(__file__).resolve().parents[1]
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 from analysis.train_run import train_from_config  # noqa: E402
+from hac.config import register_resolvers  # noqa: E402
 
 
 def main() -> None:
+    register_resolvers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=2)

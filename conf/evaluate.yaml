@@ -3,8 +3,9 @@
 # python evaluate.py agent=oracle planner=prm                       (no training needed)
 defaults:
   - _self_
-  - env: four_rooms
   - agent: hac
+  - env: four_rooms
+  - optional tuning: ${env}   # as in train.yaml (a checkpoint brings its own run's values)
   - planner: rrt
   - logger: mlflow
   - viz: none

@@ -2,8 +2,9 @@
 # Writes qmaps.png (every layer + the oracle's geodesic map) and recording.rrd in the run folder.
 defaults:
   - _self_
-  - env: four_rooms
   - agent: hac
+  - env: four_rooms
+  - optional tuning: ${env}   # as in train.yaml
   - logger: none
 
 checkpoint: null   # a checkpoint file or an MLflow run id; null with agent=oracle

@@ -2,11 +2,12 @@
 defaults:
   - _self_
   - agent: hac
-  - env: four_rooms   # after agent: an env may set the agent values it needs (the ant's H)
+  - env: four_rooms
+  - optional tuning: ${env}   # the env's own agent and training values, if any (conf/tuning/ant.yaml: the ant's H, lr, budget)
   - logger: mlflow
   - viz: none
-  - optional debug: null
-  - override hydra/launcher: joblib   # multirun: one job per core at a time (hydra.launcher.n_jobs=N to change)   # debug=ci: tiny budgets (overrides the values below)
+  - optional debug: null   # debug=ci: tiny budgets (overrides the values below)
+  - override hydra/launcher: joblib   # multirun: one job per core at a time (hydra.launcher.n_jobs=N to change)
 
 layers: 3            # k, the number of HAC layers (>= 1)
 seed: 0

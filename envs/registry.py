@@ -1,20 +1,24 @@
 """Env names a config can give (``env.name``) and how each is built from its settings.
 
-``build_env(name, settings, num_envs, max_steps, seed, device)`` passes the settings (the ``env``
-config as a plain mapping) to the env's constructor by name: ``map`` is the constructor's
-``maze``, lists become tuples, ``name`` and ``test_pairs`` are the recipe's; every default lives in
-the constructor. ``KIND[name]`` says which family of settings an env reads.
+``EnvSpec(name, settings, max_steps, device)`` says which env a run uses (``hac.factory.env_spec``
+reads it from the config; worker processes get the spec). ``build_env(name, settings, num_envs,
+max_steps, seed, device)`` passes the settings (the ``env`` config as a plain mapping) to the env's
+constructor by name: ``map`` is the constructor's ``maze``, lists become tuples, ``name`` and
+``test_pairs`` are the spec's; every default lives in the constructor. ``KIND[name]`` says which
+family of settings an env reads.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from envs.names import PAIRS
 
-__all__ = ["ENVS", "KIND", "PAIRS", "build_env"]
+__all__ = ["ENVS", "KIND", "PAIRS", "EnvSpec", "build_env"]
 
 KIND = {"four_rooms": "point", "point_maze": "point", "ant": "ant", "ant_reacher": "ant"}
 ENVS = tuple(KIND)
@@ -47,3 +51,24 @@ def build_env(name: str, settings: Mapping[str, Any], num_envs: int, max_steps: 
         kwargs[arg] = tuple(value) if isinstance(value, list | tuple) else value
     kwargs.update(num_envs=num_envs, max_steps=max_steps, seed=seed, device=device)
     return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """A run's env: its ``name`` (``KIND``), its ``settings`` (constructor arguments by name, plus
+    ``test_pairs``: the test envs' draw, None for the training one's), the episode limit and the device."""
+
+    name: str
+    settings: Mapping[str, Any]
+    max_steps: int
+    device: str = "cpu"
+
+    def build(self, num_envs: int, seed: int, test: bool = False):
+        """The batched env; ``test``: the one test pairs are drawn from (``test_pairs`` when set)."""
+        settings = dict(self.settings)
+        if test and settings.get("test_pairs") is not None:
+            settings["pairs"] = settings["test_pairs"]
+        return build_env(self.name, settings, num_envs, self.max_steps, seed, self.device)
+
+    def with_max_steps(self, max_steps: int) -> EnvSpec:
+        return dataclasses.replace(self, max_steps=int(max_steps))

@@ -1,8 +1,12 @@
-"""Checks on a composed training config: bad values fail at start with a message saying what to change."""
+"""Checks on a composed training config: bad values fail at start with a message saying what to change.
+
+Also the config's own resolver (``${hac_horizon:...}``): ``register_resolvers()`` is called where
+a config is composed (the entry points, ``bench/``, the tests' conftest), not on import.
+"""
 
 from __future__ import annotations
 
-from omegaconf import DictConfig, ListConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from envs.maze_rows import check_rows
 from envs.registry import ENVS, KIND, PAIRS
@@ -12,7 +16,26 @@ ALGOS = ("ddpg", "td3")
 AGENT_KINDS = ("hac", "oracle")  # what ``agent.kind`` may name (``analysis.evaluate_run.AGENT_KINDS`` builds each)
 STRATEGIES = ("future", "final", "final_future")  # hindsight goals (``hac.transitions.HindsightGoals``)
 
-__all__ = ["ALGOS", "STRATEGIES", "ConfigError", "validate"]
+__all__ = ["ALGOS", "STRATEGIES", "ConfigError", "horizon_for", "register_resolvers", "validate"]
+
+
+def horizon_for(max_steps: int, layers: int) -> int:
+    """The smallest H with ``H ** layers >= max_steps``: the per-layer horizon that lets ``layers``
+    layers span an episode (config: ``agent.H: ${hac_horizon:${env.max_steps},${layers}}``)."""
+    max_steps, layers = int(max_steps), int(layers)
+    if max_steps < 1 or layers < 1:
+        raise ValueError(f"hac_horizon needs max_steps >= 1 and layers >= 1, got {max_steps}, {layers}")
+    h = max(1, round(max_steps ** (1 / layers)))
+    while h**layers < max_steps:
+        h += 1
+    while h > 1 and (h - 1) ** layers >= max_steps:
+        h -= 1
+    return h
+
+
+def register_resolvers() -> None:
+    """Make ``${hac_horizon:max_steps,layers}`` resolvable (idempotent); call before a config using it is resolved."""
+    OmegaConf.register_new_resolver("hac_horizon", horizon_for, replace=True)
 
 
 def _require(ok: bool, msg: str) -> None:

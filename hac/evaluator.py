@@ -73,6 +73,7 @@ class AsyncEvaluator:
         import multiprocessing as mp
         import os
 
+        self.build = build
         ctx = mp.get_context("spawn")  # never fork a process that holds torch threads
         self._requests, self._replies = ctx.Queue(), ctx.Queue()
         self._proc = ctx.Process(target=_serve, daemon=True, name="hac-evaluator",

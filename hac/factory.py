@@ -1,4 +1,8 @@
-"""``make_*`` factories: the only code below the entry points that reads the Hydra config."""
+"""``make_*`` factories: the only code below the entry points that reads the Hydra config.
+
+They turn it into the typed specs of ``hac.specs`` (``env_spec``, ``agent_spec``, ``acting_spec``)
+and build from those; worker processes get the specs.
+"""
 
 from __future__ import annotations
 
@@ -6,14 +10,13 @@ import functools
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.envs import Compose, InitTracker, TensorDictPrimer, TransformedEnv
 
-from envs.registry import build_env
+from envs.registry import EnvSpec
 from hac.agent import HACAgent
 from hac.errors import ConfigError
-from hac.layer import HACLayer
 from hac.loss import LossConfig
 from hac.policy import Exploration, HierarchicalPolicy
+from hac.specs import ActingSpec, AgentSpec, acting, with_policy_state
 from hac.training import Collection
 from hac.transitions import HindsightGoals
 
@@ -33,58 +36,66 @@ def updates_per_layer(cfg: DictConfig) -> list[int]:
     return [-(-x // workers) for x in per_layer]
 
 
+def env_spec(cfg: DictConfig) -> EnvSpec:
+    """The run's env: ``env.*``, the episode limit, ``device``."""
+    return EnvSpec(str(cfg.env.name), OmegaConf.to_container(cfg.env, resolve=True), episode_limit(cfg), str(cfg.device))
+
+
+def agent_spec(cfg: DictConfig) -> AgentSpec:
+    """The run's agent: ``agent.*``, ``layers``, ``device``."""
+    a = cfg.agent
+    x = a.exploration
+    return AgentSpec(
+        layers=int(cfg.layers), H=int(a.H),
+        loss=LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg, actor_objective=a.actor_objective),
+        n_critics=a.n_critics, hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic,
+        target_tau=a.target_tau, policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size,
+        relative_subgoals=bool(a.relative_subgoals), relative_inputs=bool(a.get("relative_inputs", False)),
+        fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(x.random_prob, x.noise, x.lambda_test),
+        device=str(cfg.device))
+
+
+def acting_spec(cfg: DictConfig) -> ActingSpec:
+    """What a worker process acts with (``hac.specs.acting``)."""
+    return ActingSpec(env_spec(cfg), agent_spec(cfg), int(cfg.num_threads))
+
+
 def make_env(cfg: DictConfig, num_envs: int, seed: int, test: bool = False):
     """The batched env; ``test``: the one test pairs are drawn from, with ``env.test_pairs`` when set."""
-    settings = OmegaConf.to_container(cfg.env, resolve=True)
-    if test and settings.get("test_pairs") is not None:
-        settings["pairs"] = settings["test_pairs"]
+    return build_checked(env_spec(cfg), num_envs, seed, test)
+
+
+def build_checked(spec: EnvSpec, num_envs: int, seed: int, test: bool = False):
+    """``spec.build(...)``, an env's refusal of a setting raised as the user's ``ConfigError``."""
     try:
-        return build_env(cfg.env.name, settings, num_envs, episode_limit(cfg), seed, cfg.device)
+        return spec.build(num_envs, seed, test=test)
     except ValueError as e:  # the env refused one of the settings given: the user's to change
         raise ConfigError(str(e)) from None
 
 
 def make_agent(cfg: DictConfig, spaces, seed: int) -> HACAgent:
-    a, k = cfg.agent, int(cfg.layers)
-    loss = LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg, actor_objective=a.actor_objective)
-    layers = []
-    for i in range(k):
-        layers.append(HACLayer(
-            index=i, state_box=spaces.state, goal_box=spaces.goal if i == k - 1 else spaces.subgoal,
-            action_box=spaces.action if i == 0 else spaces.subgoal, H=a.H, loss=loss, n_critics=a.n_critics,
-            hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic, target_tau=a.target_tau,
-            policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size, device=cfg.device,
-            generator=torch.Generator().manual_seed(seed + 100 + i),  # replay sampling draws CPU indices
-            noise_generator=torch.Generator(device=cfg.device).manual_seed(seed + 200 + i),
-            reach=spaces.subgoal_reach(a.H**i) if (i > 0 and a.relative_subgoals) else None,
-            f_state_to_action=spaces.f_state_to_subgoal, fourier_freqs=tuple(a.fourier_freqs),
-            relative=_relative_inputs(spaces, i, k, int(a.H)) if a.get("relative_inputs", False) else None,
-        ))
-    return HACAgent(layers, spaces, a.H)
-
-
-def _relative_inputs(spaces, i: int, k: int, H: int) -> tuple:
-    """Layer i's relative goal input: goal position (in G) minus the state's, per the distance its
-    H ** (i + 1) primitive steps can cover (at most the goal box's half range)."""
-    top = i == k - 1
-    f_goal_pos = (lambda g: g) if top else spaces.f_subgoal_to_goal
-    scale = torch.minimum(spaces.subgoal_reach(H ** (i + 1))[:2], spaces.goal.half_range)
-    return spaces.f_state_to_goal, f_goal_pos, scale
+    return agent_spec(cfg).build(spaces, seed)
 
 
 def make_policy(cfg: DictConfig, agent: HACAgent, seed: int) -> HierarchicalPolicy:
-    x = cfg.agent.exploration
-    return HierarchicalPolicy(agent, Exploration(x.random_prob, x.noise, x.lambda_test),
-                              generator=torch.Generator(device=cfg.device).manual_seed(seed + 1))
+    return agent_spec(cfg).policy(agent, seed)
+
+
+def agent_from_checkpoint(state: dict, device: str) -> tuple[HACAgent, EnvSpec]:
+    """A trained checkpoint's agent (its weights and, where saved, its replay buffers; eval mode)
+    on ``device``, and its run's env spec, both from the run's own saved config."""
+    run_cfg = OmegaConf.create(state["config"])
+    run_cfg.device = device
+    spec = env_spec(run_cfg)
+    agent = make_agent(run_cfg, build_checked(spec, 1, 0).spaces, int(run_cfg.seed))
+    agent.load_state_dict(state["agent"])
+    for layer, buf in zip(agent.layers, state.get("buffers", [])):
+        layer.buffer.load_state_dict(buf)
+    return agent.eval(), spec
 
 
 def make_hindsight_goals(cfg: DictConfig) -> HindsightGoals:
     return HindsightGoals(cfg.agent.hindsight_goals.strategy, cfg.agent.hindsight_goals.n_goals)
-
-
-def with_policy_state(env, policy: HierarchicalPolicy) -> TransformedEnv:
-    """The env plus ``is_init`` and the policy's carried per-layer state (reset to zeros)."""
-    return TransformedEnv(env, Compose(InitTracker(), TensorDictPrimer(policy.state_spec(env.batch_size))))
 
 
 def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, frames_per_batch: int):
@@ -113,20 +124,20 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
         return make_sync
     if kind != "async":
         raise ValueError(f"train.collector must be 'sync' or 'async', got {kind!r}")
-    plain = OmegaConf.to_container(cfg, resolve=True)
+    spec, seed = acting_spec(cfg), int(cfg.seed)  # the closure holds these, not the config
 
     def make_async(start_step: int):
         from torchrl.collectors import MultiAsyncCollector
         from torchrl.weight_update import SharedMemWeightSyncScheme
 
-        seeds = [int(cfg.seed) + 1_000 + int(start_step) + 100_003 * w for w in range(workers)]
+        seeds = [seed + 1_000 + int(start_step) + 100_003 * w for w in range(workers)]
         scheme = SharedMemWeightSyncScheme(atomic=True)
         try:
             collector = MultiAsyncCollector(
-                [functools.partial(_worker_env, plain, env.batch_size.numel() // workers, s) for s in seeds], policy=policy,
-                policy_factory=[functools.partial(_worker_policy, plain, s) for s in seeds],
+                [functools.partial(_worker_env, spec, env.batch_size.numel() // workers, s) for s in seeds], policy=policy,
+                policy_factory=[functools.partial(_worker_policy, spec, s) for s in seeds],
                 weight_sync_schemes={"policy": scheme}, frames_per_batch=frames_per_batch // workers, total_frames=-1,
-                reset_at_each_iter=True, num_threads=int(cfg.num_threads))
+                reset_at_each_iter=True, num_threads=spec.num_threads)
         except BaseException:  # e.g. Ctrl-C while the worker starts
             scheme.shutdown()
             raise
@@ -141,24 +152,14 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
     return make_async
 
 
-def _acting(plain: dict, num_envs: int, seed: int, test: bool = False) -> tuple[TransformedEnv, HierarchicalPolicy]:
-    """What a worker process acts with, rebuilt there from the config: a batched env carrying the
-    policy state, and the hierarchy's policy (its weights come from the trainer's)."""
-    cfg = OmegaConf.create(plain)
-    torch.set_num_threads(int(cfg.num_threads))
-    env = make_env(cfg, num_envs, seed, test=test)
-    policy = make_policy(cfg, make_agent(cfg, env.spaces, seed), seed)
-    return with_policy_state(env, policy), policy
-
-
-def _worker_policy(plain: dict, seed: int) -> HierarchicalPolicy:
+def _worker_policy(spec: ActingSpec, seed: int) -> HierarchicalPolicy:
     """The async collector worker's acting hierarchy."""
-    return _acting(plain, 1, seed)[1]
+    return acting(spec, 1, seed)[1]
 
 
-def _worker_env(plain: dict, num_envs: int, seed: int) -> TransformedEnv:
+def _worker_env(spec: ActingSpec, num_envs: int, seed: int):
     """The async collector worker's batched env, carrying the policy state."""
-    return _acting(plain, num_envs, seed)[0]
+    return acting(spec, num_envs, seed)[0]
 
 
 def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, record: int = 0):
@@ -171,12 +172,11 @@ def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, r
         raise ValueError(f"train.evaluator must be 'inline' or 'async', got {kind!r}")
     from hac.evaluator import AsyncEvaluator
 
-    plain = OmegaConf.to_container(cfg, resolve=True)
-    build = functools.partial(_evaluator_setup, plain, int(starts.shape[0]), int(cfg.seed) + 7)
+    build = functools.partial(evaluator_setup, acting_spec(cfg), int(starts.shape[0]), int(cfg.seed) + 7)
     return AsyncEvaluator(build, starts.cpu(), goals.cpu(), episode_limit(cfg), record, num_threads=int(cfg.num_threads))
 
 
-def _evaluator_setup(plain: dict, num_envs: int, seed: int):
+def evaluator_setup(spec: ActingSpec, num_envs: int, seed: int):
     """The evaluator process's test policy and env (one env per test pair)."""
-    env, policy = _acting(plain, num_envs, seed, test=True)
+    env, policy = acting(spec, num_envs, seed, test=True)
     return policy, env

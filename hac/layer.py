@@ -11,7 +11,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs.keys import TRANSITION_KEYS
 from envs.spaces import Box
-from hac.loss import LossConfig, actor_loss, critic_loss
+from hac.loss import LossConfig, actor_loss, critic_loss, target_noise_shape
 from hac.networks import Actor, BoundedCritic
 
 
@@ -86,6 +86,26 @@ class HACLayer(nn.Module):
             return q
         return q.min(0).values if reduce == "min" else q.mean(0)
 
+    def forward(self, batch, noise: torch.Tensor | None, actor_step: bool) -> dict[str, torch.Tensor]:
+        """This layer's losses on ``batch`` (a TensorDict or a dict of its tensors): the critic's TD
+        loss, its ``q`` (n, B) and target ``y`` (B,), and on an ``actor_step`` the actor's loss. ``noise``: TD3's
+        target-noise draws (``hac.loss.target_noise_shape``). ``update`` calls it as it is;
+        ``hac.stacked`` calls it for all layers at once (with their parameters joined in place of
+        this layer's: every output gains a leading layer dimension)."""
+        t_actor = self.target_actor if self.target_tau is not None else self.actor
+        t_critic = self.target_critic if self.target_tau is not None else self.critic
+        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, noise)
+        out = {"critic_loss": c_loss, "q": q.detach(), "y": y}
+        if actor_step:
+            out["actor_loss"] = actor_loss(self.actor, self.critic, batch, self.loss_cfg)
+        return out
+
+    def target_noise(self, shape: tuple[int, ...]) -> torch.Tensor | None:
+        """TD3's standard normal target-noise draws from this layer's ``noise_generator`` (None for DDPG)."""
+        if self.loss_cfg.algo != "td3":
+            return None
+        return torch.randn(shape, generator=self.noise_generator, device=self.actor.a_c.device)
+
     def update(self, batch: TensorDict | None = None) -> dict[str, torch.Tensor]:
         """One gradient step of critic and (every ``policy_delay`` steps) actor on a sampled batch.
 
@@ -96,22 +116,18 @@ class HACLayer(nn.Module):
         """
         if batch is None:
             batch = self.buffer.sample(self.batch_size)
-        t_actor = self.target_actor if self.target_tau is not None else self.actor
-        t_critic = self.target_critic if self.target_tau is not None else self.critic
-        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, self.noise_generator)
         self.n_updates += 1
-        stats = {"critic_loss": c_loss.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
-        loss = c_loss
         actor_step = self.n_updates % self.policy_delay == 0
-        if actor_step:
-            a_loss = actor_loss(self.actor, self.critic, batch, self.loss_cfg)
-            stats["actor_loss"] = a_loss.detach()
-            loss = loss + a_loss
+        out = self(batch, self.target_noise(target_noise_shape(batch, self.action_box.dim)), actor_step)
+        loss = out["critic_loss"] + out["actor_loss"] if actor_step else out["critic_loss"]
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
         if actor_step and self.target_tau is not None:
             self._polyak()
+        stats = {"critic_loss": out["critic_loss"].detach(), "q_mean": out["q"].mean(), "target_mean": out["y"].mean()}
+        if actor_step:
+            stats["actor_loss"] = out["actor_loss"].detach()
         return stats
 
     @torch.no_grad()

@@ -36,7 +36,12 @@ class Features(nn.Module):
 
 
 class EnsembleMLP(nn.Module):
-    """``n`` independent ReLU MLPs evaluated in one batched matmul: ``(..., in) -> (n, ..., out)``."""
+    """``n`` independent ReLU MLPs evaluated in one batched matmul: ``(..., in) -> (n, ..., out)``.
+
+    Given the parameters of ``L`` layers' ensembles end to end (weights ``(L * n, in, out)``:
+    ``hac.stacked`` calls the networks so),
+    ``(L, B, in) -> (L, n, B, out)``: the same code, one batched matmul for all L * n networks.
+    """
 
     def __init__(self, n: int, in_dim: int, out_dim: int, hidden: int, depth: int):
         super().__init__()
@@ -49,19 +54,31 @@ class EnsembleMLP(nn.Module):
             self.biases.append(nn.Parameter(torch.empty(n, 1, d_out).uniform_(-bound, bound)))
         self.n = n
 
+    @property
+    def stacked_layers(self) -> int | None:
+        """``L`` when the parameters are those of L layers (see the class docstring), else None."""
+        m = next(iter(self.weights._parameters.values())).shape[0]
+        return None if m == self.n else m // self.n
+
     def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
         """``detach``: use the weights as constants (gradients flow to ``x`` only)."""
-        batch = x.shape[:-1]
-        single = self.n == 1  # plain addmm: about half the cost of a batched matmul for one network
-        h = x.reshape(-1, x.shape[-1]) if single else x.reshape(1, -1, x.shape[-1]).expand(self.n, -1, -1)
+        n, L, d_in = self.n, self.stacked_layers, x.shape[-1]
+        if L is None:
+            batch = x.shape[:-1]
+            single = n == 1  # plain addmm: about half the cost of a batched matmul for one network
+            h = x.reshape(-1, d_in) if single else x.reshape(1, -1, d_in).expand(n, -1, -1)
+        else:
+            batch, single = x.shape[1:-1], False
+            h = x.reshape(L, 1, -1, d_in).expand(L, n, -1, d_in).reshape(L * n, -1, d_in)
         last = len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+        # the ParameterLists' own dicts: iterating the lists costs more than a small layer's matmul
+        for k, (w, b) in enumerate(zip(self.weights._parameters.values(), self.biases._parameters.values())):
             if detach:
                 w, b = w.detach(), b.detach()
             h = torch.addmm(b[0], h, w[0]) if single else torch.baddbmm(b, h, w)
             if k < last:
                 h = torch.relu(h)
-        return h.reshape(self.n, *batch, h.shape[-1])
+        return h.reshape(n, *batch, h.shape[-1]) if L is None else h.reshape(L, n, *batch, h.shape[-1])
 
 
 def _inputs(m: nn.Module, s: torch.Tensor, g: torch.Tensor) -> list[torch.Tensor]:
@@ -86,6 +103,10 @@ class Actor(nn.Module):
     With ``reach`` (a subgoal layer), the subgoal is ``f_{S->V}(s) + reach * tanh(.)`` clipped to
     the box: the layer only proposes subgoals the layer below can physically get to. ``relative``
     adds the goal's position relative to the state's to the inputs (see ``_inputs``).
+
+    The ``relative_action`` buffer (True with ``reach``; not saved) lets ``hac.stacked`` run a layer
+    without ``reach`` through the same code as one with it: there it is False and ``reach`` is
+    ``a_h``, which gives ``a_c + a_h * tanh(.)`` exactly.
     """
 
     def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3,
@@ -98,19 +119,22 @@ class Actor(nn.Module):
         self.net = EnsembleMLP(1, self.features.out_dim, action.dim, hidden, depth)
         self.f_state_to_action = f_state_to_action
         self.register_buffer("reach", None if reach is None else reach.clone().float())
+        self.register_buffer("relative_action", torch.tensor(reach is not None), persistent=False)
         for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
 
     def pre_tanh(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         x = torch.cat(_inputs(self, s, g), -1)
-        return self.net(self.features(x))[0]
+        out = self.net(self.features(x))
+        return out[0] if self.net.stacked_layers is None else out[:, 0]
 
     def squash(self, s: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
         """Pre-tanh activation -> action in the box."""
         if self.reach is None:
             return self.a_c + self.a_h * torch.tanh(pre)
-        v = self.f_state_to_action(s) + self.reach * torch.tanh(pre)
+        base = torch.where(self.relative_action, self.f_state_to_action(s), self.a_c)
+        v = base + self.reach * torch.tanh(pre)
         return torch.maximum(torch.minimum(v, self.a_c + self.a_h), self.a_c - self.a_h)
 
     def forward(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:

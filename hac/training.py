@@ -17,7 +17,7 @@ from hac.agent import HACAgent
 from hac.checkpoint import rng_state, save_checkpoint, set_rng_state
 from hac.evaluator import run_test_episodes
 from hac.policy import HierarchicalPolicy
-from hac.stacked import can_stack, stacked_update
+from hac.stacked import StackedUpdate, can_stack
 from hac.transitions import HindsightGoals, layer_transitions
 
 
@@ -122,6 +122,7 @@ class Trainer:
         self._next_eval, self._next_ckpt = 0, schedule.checkpoint_every
         self._resume_rng: dict[str, torch.Tensor] | None = None
         self._success, self._t_last = float("nan"), 0.0
+        self._stacked: StackedUpdate | None = None  # built at the first stacked update
 
     @property
     def evaluator(self):
@@ -212,7 +213,8 @@ class Trainer:
                 and all(len(la.buffer) >= la.batch_size for la in layers)):
             n = counts.pop()
             batches = torch.stack([la.sample_batches(n) for la in layers], 1)  # (n, k, B): one draw per layer
-            steps = [stacked_update(layers, batches[j]) for j in range(n)]
+            self._stacked = self._stacked or StackedUpdate(layers)
+            steps = [self._stacked.step(batches[j]) for j in range(n)]
             return {f"layer{la.index}/{name}": float(torch.stack([st[la.index][name] for st in steps if name in st[la.index]]).mean())
                     for la in layers for name in steps[0][la.index]} if steps else {}
         metrics = {}

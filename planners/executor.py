@@ -70,7 +70,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     """Plan and run one episode per (start, goal) pair, ``starts``, ``goals (N, dim G)``: the env is
     reset there first and each plan starts from the state the reset gave.
 
-    ``env``: a transformed env with the policy's state (``hac.factory.with_policy_state``) whose
+    ``env``: a transformed env with the policy's state (``hac.specs.with_policy_state``) whose
     batch size is ``len(starts)`` and whose base env has ``queue_reset``. ``waypoint_steps``:
     primitive steps allowed per waypoint (default: the planner's ``waypoint_steps``, else H^(layer+1),
     a full window of the executing layer).

@@ -11,8 +11,8 @@ from torchrl.envs.utils import check_env_specs
 from analysis.train_run import train_from_config
 from envs import keys
 from envs.ant_maze import ANT_FOUR_ROOMS, CELL, AntMazeEnv, flipped
-from hac import horizon_for
 from hac.checkpoint import load_checkpoint
+from hac.config import horizon_for
 
 
 @pytest.fixture(scope="module")

@@ -157,8 +157,9 @@ def test_a_flip_ends_the_episode_as_a_failure(tiny_ant):
     from omegaconf import OmegaConf
 
     from hac.checkpoint import load_checkpoint
-    from hac.factory import make_agent, with_policy_state
+    from hac.factory import make_agent
     from hac.policy import HierarchicalPolicy
+    from hac.specs import with_policy_state
     from planners.executor import execute
 
     _, ckpt = tiny_ant

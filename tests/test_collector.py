@@ -96,7 +96,8 @@ def test_async_training_runs_and_checkpoints(conf_dir, tmp_path):
 
 def test_async_evaluator_gives_the_inline_result_for_the_weights_submitted(conf_dir):
     from hac.evaluator import make_test_pairs, run_test_episodes
-    from hac.factory import episode_limit, make_evaluator, with_policy_state
+    from hac.factory import episode_limit, make_evaluator
+    from hac.specs import with_policy_state
 
     cfg = _cfg(conf_dir, ["train.evaluator=async", "train.eval_episodes=6"])
     env = make_env(cfg, 6, 7)

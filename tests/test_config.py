@@ -82,3 +82,83 @@ def test_updates_per_batch_per_layer(conf_dir):
 def test_td3_needs_two_critics(conf_dir):
     with pytest.raises(ConfigError, match="n_critics >= 2"):
         validate(_compose(conf_dir, ["agent=td3", "agent.n_critics=1"]))
+
+
+def test_an_env_file_holds_the_env_and_its_tuning_file_the_rest(conf_dir):
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    for path in sorted(Path(conf_dir, "env").glob("*.yaml")):  # a global-package env file may only set env.*
+        if path.read_text().startswith("# @package _global_"):
+            assert set(OmegaConf.load(path)) <= {"env", "defaults"}, f"{path.name}: agent / train values go in conf/tuning/"
+    ant = _compose(conf_dir, ["env=ant"])  # env=ant still brings the ant's agent and training values
+    assert ant.agent.relative_inputs and ant.agent.H == 9 and ant.train.num_envs == 16
+    reacher = _compose(conf_dir, ["env=ant_reacher"])
+    assert reacher.agent.relative_inputs and reacher.train.total_steps == 1_500_000 and reacher.env.cell == 4.0
+    assert not _compose(conf_dir, ["env=two_rooms"]).agent.relative_inputs  # no tuning file: the agent's defaults
+
+
+def test_train_and_evaluate_list_their_shared_defaults_in_the_same_order(conf_dir):
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    def order(name):
+        groups = []
+        for d in OmegaConf.load(Path(conf_dir, f"{name}.yaml")).defaults:
+            key = d if isinstance(d, str) else next(iter(d))
+            groups.append(key.removeprefix("optional ").removeprefix("override "))
+        return groups
+
+    train, evaluate = order("train"), order("evaluate")
+    shared = [g for g in train if g in evaluate]
+    assert shared == [g for g in evaluate if g in train]
+    assert {"agent", "env", "tuning", "logger", "viz"} <= set(shared)
+
+
+def test_importing_the_package_registers_no_resolver():
+    import subprocess
+    import sys
+
+    code = ("import hac, hac.agent, hac.factory, hac.training, planners, analysis.train_run; from omegaconf import OmegaConf; "
+            "print(OmegaConf.has_resolver('hac_horizon'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False"
+
+
+def test_workers_get_typed_specs_not_the_config(conf_dir):
+    import pickle
+
+    import torch
+    from omegaconf import DictConfig
+
+    from hac.factory import acting_spec, agent_spec, make_collector_factory, make_evaluator, make_policy
+    from hac.specs import ActingSpec, acting
+
+    cfg = _compose(conf_dir, ["train.collector=async", "train.evaluator=async", "train.num_envs=4"])
+    env = make_env(cfg, 4, 0)
+    spec = acting_spec(cfg)
+    assert spec.agent == agent_spec(cfg) and spec.env.max_steps == episode_limit(cfg)
+    assert pickle.loads(pickle.dumps(spec)) == spec
+    torch.manual_seed(0)
+    built_env, policy = acting(spec, 3, 0)
+    assert built_env.batch_size == (3,) and policy.agent.k == cfg.layers
+    torch.manual_seed(0)
+    ref = make_agent(cfg, env.spaces, 0)
+    for p, q in zip(policy.agent.state_dict().values(), ref.state_dict().values()):  # same seed, same weights
+        assert p.equal(q)
+
+    def no_config(objs):
+        objs = list(objs)
+        assert not any(isinstance(o, DictConfig | dict) for o in objs), objs
+        return objs
+
+    start = make_collector_factory(cfg, env, make_policy(cfg, ref, 0), 40)  # what the workers are built from
+    assert any(isinstance(c, ActingSpec) for c in no_config(c.cell_contents for c in start.__closure__))
+    evaluator = make_evaluator(cfg, torch.zeros(2, 2), torch.zeros(2, 2))
+    try:
+        build = evaluator.build  # the evaluator process builds its policy and env from this
+        assert any(isinstance(a, ActingSpec) for a in no_config([*build.args, *build.keywords.values()]))
+    finally:
+        evaluator.close()

@@ -8,7 +8,8 @@ from analysis.qmap_probe import QMapProbe, default_qmap_goal
 from analysis.train_run import train_from_config
 from hac.checkpoint import load_checkpoint
 from hac.evaluator import make_test_pairs, run_test_episodes
-from hac.factory import make_agent, make_env, make_policy, with_policy_state
+from hac.factory import make_agent, make_env, make_policy
+from hac.specs import with_policy_state
 
 
 def _cfg(conf_dir, overrides):

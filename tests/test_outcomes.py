@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from envs.point_maze import PointMazeEnv
-from hac.factory import with_policy_state
 from hac.policy import HierarchicalPolicy
+from hac.specs import with_policy_state
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext
 from planners.comparison import summarize

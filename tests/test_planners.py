@@ -5,9 +5,9 @@ import torch
 
 from envs.grid_maze import is_free
 from envs.point_maze import PointMazeEnv
-from hac.factory import with_policy_state
 from hac.oracle import OracleAgent
 from hac.policy import HierarchicalPolicy
+from hac.specs import with_policy_state
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext, Status
 from planners.comparison import cross_room_pairs

@@ -4,8 +4,8 @@ import torch
 
 from envs import keys
 from envs.point_maze import PointMazeEnv
-from hac.factory import with_policy_state
 from hac.policy import Exploration, HierarchicalPolicy
+from hac.specs import with_policy_state
 from hac.transitions import HindsightGoals, layer_actions, layer_transitions
 from tests.helpers import StepToward, make_agent
 

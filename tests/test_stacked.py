@@ -11,17 +11,17 @@ from envs.point_maze import PointMazeEnv
 from hac.agent import HACAgent
 from hac.layer import HACLayer
 from hac.loss import LossConfig
-from hac.stacked import can_stack, stacked_update
+from hac.stacked import StackedUpdate, can_stack
 
 
-def _agent(objective="logit", n_critics=1, tau=0.005):
+def _agent(objective="logit", n_critics=1, tau=0.005, relative=True):
     sp = PointMazeEnv(num_envs=1, seed=0).spaces
     k, H = 3, 5
     cfg = LossConfig(actor_reg=0.05, actor_objective=objective)
     torch.manual_seed(0)
     layers = [HACLayer(i, sp.state, sp.goal if i == k - 1 else sp.subgoal, sp.action if i == 0 else sp.subgoal, H, cfg,
                        n_critics=n_critics, target_tau=tau, batch_size=32, buffer_size=1000,
-                       reach=sp.subgoal_reach(H**i) if i else None, f_state_to_action=sp.f_state_to_subgoal)
+                       reach=sp.subgoal_reach(H**i) if i and relative else None, f_state_to_action=sp.f_state_to_subgoal)
               for i in range(k)]
     return HACAgent(layers, sp, H)
 
@@ -39,15 +39,17 @@ def _batches(k, n=32, seed=1):
     return out
 
 
-@pytest.mark.parametrize("objective, n_critics, tau", [("logit", 1, 0.005), ("q", 2, None)])
-def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau):
-    a = _agent(objective, n_critics, tau)
+@pytest.mark.parametrize("objective, n_critics, tau, relative", [("logit", 1, 0.005, True), ("q", 2, None, True),
+                                                                 ("logit", 2, 0.005, False)])
+def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, relative):
+    a = _agent(objective, n_critics, tau, relative)
     b = copy.deepcopy(a)
     assert can_stack(list(b.layers))
+    stacked = StackedUpdate(list(b.layers))
     for _ in range(3):
         batches = _batches(3)
         ref = [la.update(bt) for la, bt in zip(a.layers, batches)]
-        got = stacked_update(list(b.layers), batches)
+        got = stacked.step(batches)
         for r, s in zip(ref, got):
             for name in r:
                 assert torch.allclose(r[name], s[name], atol=1e-5), name
@@ -70,10 +72,11 @@ def test_stacked_updates_keep_each_layers_optimizer_state_and_resume_from_it():
     a = _agent()
     b = copy.deepcopy(a)
     batches = [_batches(3, seed=j) for j in range(4)]
+    up_b = StackedUpdate(list(b.layers))
     for bt in batches[:2]:
         for la, x in zip(a.layers, bt):
             la.update(x)
-        stacked_update(list(b.layers), bt)
+        up_b.step(bt)
     for la, lb in zip(a.layers, b.layers):  # the per-layer optimisers hold the stacked steps' Adam state
         sa, sb = la.optimizer.state_dict()["state"], lb.optimizer.state_dict()["state"]
         assert sa.keys() == sb.keys()
@@ -84,13 +87,14 @@ def test_stacked_updates_keep_each_layers_optimizer_state_and_resume_from_it():
     for lc, lb in zip(c.layers, b.layers):
         lc.optimizer.load_state_dict(copy.deepcopy(lb.optimizer.state_dict()))  # as torch.load gives it
     d = copy.deepcopy(b)
-    stacked_update(list(d.layers), batches[0])  # d has stacked (its joint optimiser exists) ...
-    stacked_update(list(c.layers), batches[2])  # c's optimisers were never stepped before the load
-    stacked_update(list(b.layers), batches[2])
+    up_d, up_c = StackedUpdate(list(d.layers)), StackedUpdate(list(c.layers))
+    up_d.step(batches[0])  # d has stacked (its joint optimiser exists) ...
+    up_c.step(batches[2])  # c's optimisers were never stepped before the load
+    up_b.step(batches[2])
     d.load_state_dict(copy.deepcopy(b.state_dict()))  # ... and now loads another state: it must be relinked
     for ld, lb in zip(d.layers, b.layers):
         ld.optimizer.load_state_dict(copy.deepcopy(lb.optimizer.state_dict()))
-    for x in (b, c, d):
-        stacked_update(list(x.layers), batches[3])
+    for up in (up_b, up_c, up_d):
+        up.step(batches[3])
     for p, q, r in zip(b.parameters(), c.parameters(), d.parameters()):
         assert torch.allclose(p, q, atol=1e-6) and torch.allclose(p, r, atol=1e-6)

@@ -1,6 +1,6 @@
 # @package _global_
 # HAC's ant four rooms (paper VI-B): MuJoCo ants (gymnasium-robotics' AntMaze model) in a four-rooms
-# maze, python train.py env=ant layers=3. Also sets the agent and training values this task needs.
+# maze, python train.py env=ant layers=3. The agent and training values it needs: conf/tuning/ant.yaml.
 env:
   name: ant
   # rows top to bottom, '1' wall, '0' free; cell m a side: 3 gives HAC's four rooms (6 m rooms, 3 m doors,
@@ -31,21 +31,3 @@ env:
   max_speed: 1.0            # m/s a torso can reach: bounds how far a relative subgoal may lie
   subgoal_height: [0.0, 1.0]   # m, the subgoals' torso height range (HAC's)
   subgoal_speed: 3.0        # m/s, the subgoals' velocity bound (HAC's)
-agent:
-  relative_inputs: true     # every layer also sees the goal's (x, y) relative to the ant's: reacher at 92% by 520k
-                            # env steps (the best run without it: 78% at 624k)
-  H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 700, 27, 9 for 1-3 layers
-  lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
-  lr_critic: 1.0e-3
-  batch_size: 256
-train:
-  total_steps: 4_000_000    # four rooms first reached 80% test success at ~3.0M env steps (63 min on 2 cores)
-  num_envs: 16
-  collector: async          # MuJoCo stepping in a worker process while this one updates
-  collector_workers: 1      # 2 gave the same env steps/s here (457 vs 451): the updates are what limits it
-  evaluator: async          # 50 test episodes of 500 actions: in another process, off the trainer's path
-  learning_starts: 8_000
-  updates_per_batch: 600
-  eval_every: 100_000
-  eval_episodes: 50
-  checkpoint_every: 50_000

@@ -16,5 +16,3 @@ env:
   pairs: uniform
   cell: 4.0                 # a 16 m x 16 m arena (HAC's reacher: about 19 m)
   max_steps: 500            # HAC's ant reacher (H 8 for 3 layers, 23 for 2)
-train:
-  total_steps: 1_500_000
