@@ -69,7 +69,7 @@ class EnsembleMLP(nn.Module):
             h = x.reshape(-1, d_in) if single else x.reshape(1, -1, d_in).expand(n, -1, -1)
         else:
             batch, single = x.shape[1:-1], False
-            h = x.reshape(L, 1, -1, d_in).expand(L, n, -1, d_in).reshape(L * n, -1, d_in)
+            h = x if n == 1 and x.dim() == 3 else x.reshape(L, 1, -1, d_in).expand(L, n, -1, d_in).reshape(L * n, -1, d_in)
         last = len(self.weights) - 1
         # the ParameterLists' own dicts: iterating the lists costs more than a small layer's matmul
         for k, (w, b) in enumerate(zip(self.weights._parameters.values(), self.biases._parameters.values())):

@@ -107,9 +107,10 @@ class StackedUpdate:
     def _stacked_params(self) -> dict[str, torch.Tensor]:
         return {n: torch.cat(ps) for n, ps in zip(self.names, self._own)}  # (k * n, ...): see EnsembleMLP
 
-    def step(self, batches: list[TensorDict] | TensorDict | None = None) -> list[dict[str, torch.Tensor]]:
+    def step(self, batches: list[TensorDict] | TensorDict | None = None) -> dict[str, torch.Tensor]:
         """One update of every layer; ``batches``: one batch per layer (a list, or already stacked as
-        ``(k, batch_size)``); None samples them. Returns each layer's statistics."""
+        ``(k, batch_size)``); None samples them. Returns the statistics of ``HACLayer.update``, each
+        a ``(k,)`` tensor: entry i is layer i's."""
         layers, first = self.layers, self.layers[0]
         if batches is None:
             batches = [la.buffer.sample(la.batch_size) for la in layers]
@@ -129,11 +130,9 @@ class StackedUpdate:
         if actor_step and self.targets:  # every layer's Polyak average in one foreach call
             with torch.no_grad():  # else every target weight drags an ever longer autograd history along
                 torch._foreach_lerp_(self.targets, self.online, first.target_tau)
-        stats = [{"critic_loss": out["critic_loss"][i].detach(), "q_mean": out["q"][i].mean(), "target_mean": out["y"][i].mean()}
-                 for i in range(len(layers))]
+        stats = {"critic_loss": out["critic_loss"].detach(), "q_mean": out["q"].mean((1, 2)), "target_mean": out["y"].mean(1)}
         if actor_step:
-            for i, st in enumerate(stats):
-                st["actor_loss"] = out["actor_loss"][i].detach()
+            stats["actor_loss"] = out["actor_loss"].detach()
         return stats
 
     def _joint_optimizer(self) -> torch.optim.Optimizer:

@@ -215,8 +215,9 @@ class Trainer:
             batches = torch.stack([la.sample_batches(n) for la in layers], 1)  # (n, k, B): one draw per layer
             self._stacked = self._stacked or StackedUpdate(layers)
             steps = [self._stacked.step(batches[j]) for j in range(n)]
-            return {f"layer{la.index}/{name}": float(torch.stack([st[la.index][name] for st in steps if name in st[la.index]]).mean())
-                    for la in layers for name in steps[0][la.index]} if steps else {}
+            means = {name: torch.stack([st[name] for st in steps if name in st]).mean(0).tolist()
+                     for name in steps[0]} if steps else {}  # name -> one mean per layer
+            return {f"layer{la.index}/{name}": m[la.index] for name, m in means.items() for la in layers}
         metrics = {}
         for la in self.agent.layers:
             n = per_layer[la.index]

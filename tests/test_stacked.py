@@ -50,9 +50,10 @@ def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, rela
         batches = _batches(3)
         ref = [la.update(bt) for la, bt in zip(a.layers, batches)]
         got = stacked.step(batches)
-        for r, s in zip(ref, got):
+        assert set(got) == set(ref[0])
+        for i, r in enumerate(ref):
             for name in r:
-                assert torch.allclose(r[name], s[name], atol=1e-5), name
+                assert torch.allclose(r[name], got[name][i], atol=1e-5), name
     for (name, p), q in zip(a.named_parameters(), b.parameters()):
         assert torch.allclose(p, q, atol=1e-5), name
     for la in b.layers:  # Polyak averaging left the targets plain constants (no autograd history)
