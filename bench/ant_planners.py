@@ -52,6 +52,12 @@ SETTINGS = {
     "prm": ["planner=prm"],
     "prm_replan": ["planner=prm", "execute.replan=true"],
     "prm_l1": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
+    # layer 1 walks the roadmap; an ant stuck with no re-plan left is handed to the whole hierarchy
+    "prm_l1_fb": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true", "execute.fallback=true"],
+    "prm_l1_fb0": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true", "execute.max_replans=0",
+                   "execute.fallback=true"],
+    "rrt_l1_fb": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
+                  "execute.replan=true", "execute.fallback=true", "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

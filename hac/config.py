@@ -187,6 +187,9 @@ def validate_evaluation(cfg: DictConfig) -> None:
         v = x.get(name)
         _require(v is None or (_is_int(v) and v >= 1), f"execute.{name} must be null or an integer >= 1, got {v!r}")
     _require(_is_int(x.max_replans) and x.max_replans >= 0, f"execute.max_replans must be an integer >= 0, got {x.max_replans!r}")
+    for name in ("replan", "fallback", "reset_on_waypoint"):
+        v = x.get(name, False)
+        _require(isinstance(v, bool), f"execute.{name} must be true or false, got {v!r}")
     r = x.get("stuck_radius")
     _require(r is None or (isinstance(r, (int, float)) and r > 0), f"execute.stuck_radius must be null or > 0, got {r!r}")
     edges = list(cfg.buckets)

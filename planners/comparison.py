@@ -74,6 +74,7 @@ def summarize(ex: Execution, geodesic: torch.Tensor, buckets: list[float]) -> di
         "plan_length_ratio_median": _q(ex.plan_length / geo, 0.5),
         "path_length_ratio_median": _q((ex.path_length / geo)[succ], 0.5),
         "replans_mean": float(ex.replans.float().mean()),
+        "handed_over_rate": float(ex.handed_over.float().mean()) if ex.handed_over is not None else 0.0,
         "status": {s: ex.status.count(s) for s in sorted(set(ex.status))},
         "outcomes": {o: ex.outcome.count(o) for o in OUTCOMES},
     }

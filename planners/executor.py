@@ -8,8 +8,10 @@ a re-plan from the current state. Closed-loop planners (``planner.closed_loop``)
 waypoint from the current state instead. Success = the env's goal reached within its step limit,
 whatever waypoint was being pursued. An env failure (``keys.FAILED``: an ant that flipped) ends the
 episode as a failure. An episode that stays within ``stuck_radius`` of one point for
-``stuck_window`` actions is stuck: with ``replan`` it is re-planned from where it stands. Every
-episode ends ``reached``, ``flipped``, ``stuck`` or ``timed_out`` (``planners.outcomes``).
+``stuck_window`` actions is stuck: with ``replan`` it is re-planned from where it stands; with
+``fallback``, once no re-plan is left, the whole hierarchy takes it over toward its goal (vanilla
+HAC for the rest of the episode). Every episode ends ``reached``, ``flipped``, ``stuck`` or
+``timed_out`` (``planners.outcomes``).
 Nothing here depends on the env beyond the space mappings and ``queue_reset``.
 """
 
@@ -45,6 +47,7 @@ class Execution:
     n_waypoints: torch.Tensor
     plan_length: torch.Tensor
     replans: torch.Tensor
+    handed_over: torch.Tensor | None = None  # (N,) bool: stuck with no re-plan left, the whole hierarchy took over
     failed: torch.Tensor | None = None  # (N,) bool: the env flagged a failure (a flip)
     ended: torch.Tensor | None = None  # (N,) actions run until the episode ended (reached, failed or out of time)
     trajectory: torch.Tensor | None = None  # (T + 1, N, dim G): where each episode was, step by step
@@ -65,7 +68,7 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
             max_replans: int = 3, stuck_window: int | None = None, stuck_radius: float | None = None,
-            reset_on_waypoint: bool = True,
+            reset_on_waypoint: bool = True, fallback: bool = False,
             progress: bool = False, on_plan: Callable[[int, PlanResult, Planner], None] | None = None) -> Execution:
     """Plan and run one episode per (start, goal) pair, ``starts``, ``goals (N, dim G)``: the env is
     reset there first and each plan starts from the state the reset gave.
@@ -80,6 +83,9 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     ``reset_on_waypoint``: each new waypoint restarts the executing layers (their subgoals dropped);
     False: only the executing layer's goal changes and the layers below finish the subgoals they
     pursue (an ant mid-stride is not handed a new subgoal at once). A re-plan always restarts them.
+    ``fallback``: an episode stuck with no re-plan left (``max_replans`` spent, or ``replan`` off) is
+    handed to the whole hierarchy, restarted with the episode's goal, for the rest of the episode
+    (plans executed by lower layers only; with the top layer executing there is nothing to hand to).
     ``progress``: a progress bar over the plans (planning is the slow part). ``on_plan(episode,
     plan, planner)`` is called after every solve (first plans and re-plans), while the planner still
     holds that query's tree or roadmap (for visualisation).
@@ -106,6 +112,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         raise ValueError("all plans of one batch must be executed by the same layer")
     sub = agent.sub(m)
     policy = HierarchicalPolicy(sub, explore=False)
+    whole = HierarchicalPolicy(agent, explore=False) if fallback and m < agent.k - 1 else None
     per_wp = next((x for x in (waypoint_steps, planner.waypoint_steps) if x is not None), agent.H ** (m + 1))
     if per_wp < 1:
         raise ValueError(f"waypoint_steps must be >= 1, got {per_wp}")
@@ -134,16 +141,28 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     need = torch.ones(n, dtype=torch.bool, device=dev)
     fresh = torch.ones(n, dtype=torch.bool, device=dev)  # the hierarchy starts afresh (new episode, re-plan)
     done = torch.zeros(n, dtype=torch.bool, device=dev)
+    handed = torch.zeros(n, dtype=torch.bool, device=dev)  # taken over by the whole hierarchy
+    hand_now = torch.zeros(n, dtype=torch.bool, device=dev)
     for t in range(max_steps):
         s = td.get(keys.OBS)
-        for b in torch.nonzero(need & ~done).reshape(-1).tolist():
+        for b in torch.nonzero(need & ~done & ~handed).reshape(-1).tolist():
             plan = plans[b]
             w = planner.select_waypoint(s[b], plan) if planner.closed_loop else plan.waypoints[min(idx[b], len(plan.waypoints) - 1)]
             target[b] = sub.to_layer_goal(m, w)
         restart = need & (fresh | reset_on_waypoint)
-        td.set(keys.IS_INIT, td.get(keys.IS_INIT) | restart.reshape(td.get(keys.IS_INIT).shape))
-        td.set(keys.DESIRED_GOAL, target.clone())
-        td = env.step(policy(td))
+        init = td.get(keys.IS_INIT)
+        if whole is not None and bool(handed.any()):
+            td_whole = td.clone()
+            td_whole.set(keys.IS_INIT, init | hand_now.reshape(init.shape))
+            td_whole.set(keys.DESIRED_GOAL, goals.clone())
+            td.set(keys.IS_INIT, init | restart.reshape(init.shape))
+            td.set(keys.DESIRED_GOAL, target.clone())
+            td = _merge(policy(td), whole(td_whole), whole.out_keys, handed)
+        else:
+            td.set(keys.IS_INIT, init | restart.reshape(init.shape))
+            td.set(keys.DESIRED_GOAL, target.clone())
+            td = policy(td)
+        td = env.step(td)
         s2 = td.get((keys.NEXT, keys.OBS))
         live = ~done
         states.append(torch.where(live.unsqueeze(-1), s2, states[-1].to(dev)).cpu())
@@ -162,11 +181,16 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         spent += 1
         still = clock.update(sp.f_state_to_goal(s2))
         stuck = (still >= window) & ~done
-        hit = reached(sub.achieved(m, s2), target, sub.goal_threshold(m))
-        missed = ~hit & (spent >= per_wp)
+        hit = reached(sub.achieved(m, s2), target, sub.goal_threshold(m)) & ~handed
+        missed = ~hit & (spent >= per_wp) & ~handed
+        left = out.replans.to(dev) < max_replans if replan else torch.zeros_like(stuck)
         if replan:
-            missed |= stuck & (out.replans.to(dev) < max_replans)
+            missed |= stuck & left & ~handed
             clock.restart(stuck, sp.f_state_to_goal(s2))
+        hand_now = stuck & ~left & ~handed if whole is not None else torch.zeros_like(stuck)
+        if bool(hand_now.any()):
+            handed |= hand_now
+            clock.restart(hand_now, sp.f_state_to_goal(s2))
         advance = (hit | missed) & ~done
         fresh = torch.zeros(n, dtype=torch.bool, device=dev)
         for b in torch.nonzero(advance).reshape(-1).tolist():
@@ -189,5 +213,19 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     out.states = torch.stack(states)
     out.trajectory = sp.f_state_to_goal(out.states)
     out.failed, out.ended, out.solve_time = failed, ended, torch.tensor(solve_times)
+    out.handed_over = handed.cpu()
     out.outcome = classify(out.success, failed, out.trajectory, ended, window, radius)
     return out
+
+
+def _merge(mine, theirs, out_keys, take_theirs: torch.Tensor):
+    """``mine`` with each of ``out_keys`` taken from ``theirs`` for the episodes of ``take_theirs``
+    (the batch's first dimension); keys only ``theirs`` wrote come from it."""
+    for key in out_keys:
+        b = theirs.get(key)
+        a = mine.get(key, None)
+        mask = take_theirs.reshape(-1, *[1] * (b.dim() - 1))
+        if a is not None and a.shape != b.shape:
+            raise ValueError(f"the two hierarchies write {key} in different shapes: {tuple(a.shape)} and {tuple(b.shape)}")
+        mine.set(key, b if a is None else torch.where(mask, b, a))
+    return mine

@@ -83,6 +83,7 @@ EVALUATE = [
     (["agent=oracle", "planner.name=astar"], "planner='astar' is unknown"),
     (["agent=oracle", "execute.max_steps=0"], "execute.max_steps must be null or an integer >= 1"),
     (["agent=oracle", "execute.stuck_radius=-1"], "execute.stuck_radius must be null or > 0"),
+    (["agent=oracle", "execute.fallback=sometimes"], "execute.fallback must be true or false"),
     (["agent=oracle", "budget.max_time=null", "budget.max_iterations=null"], "needs budget.max_time or budget.max_iterations"),
     (["agent=oracle", "layers=abc"], "layers must be an integer >= 1, got 'abc'"),
     pytest.param(["agent=oracle", "device=cuda"], "CUDA is not available here",

@@ -106,6 +106,50 @@ def test_a_stuck_agent_is_replanned_from_where_it_stands():
             assert Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
 
 
+def test_a_stuck_episode_with_no_replan_left_is_handed_to_the_whole_hierarchy(monkeypatch):
+    """Every plan's waypoint lies across the wall, walked by layer 0: it gets stuck there each time.
+    With ``fallback`` the whole 2-layer hierarchy takes over toward the goal once the re-plans are
+    spent (none, or one), and reaches it; without, the episode ends stuck."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = plane_agent(2, 5, env)
+
+    class Across(PLANNERS["vanilla"]):
+        calls = 0
+
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            Across.calls += 1
+            plan.waypoints = torch.cat([torch.tensor([[1.5, 8.5]]), plan.waypoints])  # behind the wall
+            plan.layer = 0
+            return plan
+
+    whole_starts = []  # is_init as the whole hierarchy (2 layers; the plan's is 1) sees it
+    forward = HierarchicalPolicy.forward
+
+    def counting(self, td):
+        if self.agent.k == 2:
+            whole_starts.append(int(td.get("is_init").sum()))
+        return forward(self, td)
+
+    monkeypatch.setattr(HierarchicalPolicy, "forward", counting)
+    s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[3.5, 1.5]])
+    tenv = with_policy_state(env, HierarchicalPolicy(agent))
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    for replan, fallback, replans in ((False, True, 0), (True, True, 1), (False, False, 0), (True, False, 1)):
+        Across.calls = 0
+        whole_starts.clear()
+        ex = execute(Across().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                     max_steps=80, waypoint_steps=1000, replan=replan, max_replans=1, stuck_window=8, stuck_radius=0.3,
+                     fallback=fallback)
+        assert Across.calls == 1 + replans and int(ex.replans[0]) == replans
+        if fallback:
+            assert bool(ex.handed_over[0]) and ex.outcome == ["reached"], (replan, ex.outcome)
+            assert whole_starts[0] == 1 and sum(whole_starts) == 1  # restarted once, at the hand-over
+            assert 8 * (1 + replans) < int(ex.steps[0]) < 8 * (1 + replans) + 25  # stuck first, then straight there
+        else:
+            assert not bool(ex.handed_over[0]) and ex.outcome == ["stuck"] and not whole_starts
+
+
 def test_waypoints_restart_the_hierarchy_only_when_told(monkeypatch):
     """``reset_on_waypoint=True`` restarts the executing layers at every new waypoint; False only at
     the episode's start (and re-plans). Both walk the oracle through two waypoints to the goal."""
