@@ -58,6 +58,15 @@ SETTINGS = {
                    "execute.fallback=true"],
     "rrt_l1_fb": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
                   "execute.replan=true", "execute.fallback=true", "budget.max_time=0.1"],
+    # the ant's tree (rrt_top's), its path shortcut to hops layer 1 deems within 3 of its actions and walked
+    # by layers 0-1, with the same hand-over (after the re-plans, or at once: _fb0)
+    "rrt_l1s_fb": ["planner=rrt_top", "planner.smooth_layer=1", "planner.smooth_threshold=3.0", "execute.replan=true",
+                   "execute.fallback=true", "budget.max_time=0.1"],
+    "rrt_l1s_fb0": ["planner=rrt_top", "planner.smooth_layer=1", "planner.smooth_threshold=3.0", "execute.replan=true",
+                    "execute.max_replans=0", "execute.fallback=true", "budget.max_time=0.1"],
+    # the same tree, every node a waypoint for layers 0-1 (1 m apart), handed over at the first stuck
+    "rrt_l1n_fb0": ["planner=rrt_top", "planner.smooth=false", "planner.execute_layer=1", "execute.replan=true",
+                    "execute.max_replans=0", "execute.fallback=true", "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

@@ -104,7 +104,7 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
 
     ``sync``: TorchRL's ``Collector`` over ``env`` in this process, with ``policy`` itself (runs are
     bit-reproducible and resume bit-identically). ``async``: a ``MultiAsyncCollector`` whose one
-    worker process builds its own env and acting copy of the hierarchy from the config, steps them
+    worker process builds its own env and acting copy of the hierarchy from an ``ActingSpec``, steps them
     while this process runs the updates, and receives the new weights through shared memory after
     each batch (``update_policy_weights_``). HAC is off-policy: the data is at most one batch stale.
     ``train.collector_workers`` = N > 1 splits the envs over N such workers (each yields its own
@@ -164,7 +164,7 @@ def _worker_env(spec: ActingSpec, num_envs: int, seed: int):
 
 def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, record: int = 0):
     """``train.evaluator``: ``inline`` -> None (test runs in the trainer, between batches); ``async``
-    -> an ``AsyncEvaluator`` whose process builds its own test envs and hierarchy from the config."""
+    -> an ``AsyncEvaluator`` whose process builds its own test envs and hierarchy from an ``ActingSpec``."""
     kind = cfg.train.evaluator
     if kind == "inline":
         return None

@@ -1,8 +1,8 @@
 """The bounded-Q actor-critic losses of one HAC layer (DDPG as in the original, or TD3).
 
 Pure functions of the networks and a batch (random draws come in as tensors), so the per-layer
-update (``HACLayer.update``) and the all-layers update (``hac.stacked``, the same functions under
-``torch.vmap``) share them; the Bellman target is clipped to [-H, 0].
+update (``HACLayer.update``) and the all-layers update (``hac.stacked``, the same functions with
+the layers' parameters joined) share them; the Bellman target is clipped to [-H, 0].
 """
 
 from __future__ import annotations
@@ -46,6 +46,8 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
     with torch.no_grad():
         a2 = target_actor(s2, g)
         if cfg.algo == "td3":
+            if noise is None:
+                raise ValueError("TD3's critic loss needs the target noise draws: pass noise= (HACLayer.target_noise)")
             half = target_actor.a_h
             noise = (noise * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip) * half
             a2 = torch.maximum(torch.minimum(a2 + noise, target_actor.a_c + half), target_actor.a_c - half)

@@ -58,6 +58,8 @@ class EnsembleMLP(nn.Module):
     def stacked_layers(self) -> int | None:
         """``L`` when the parameters are those of L layers (see the class docstring), else None."""
         m = next(iter(self.weights._parameters.values())).shape[0]
+        if m % self.n:
+            raise ValueError(f"weights of {m} networks are not whole ensembles of {self.n}")
         return None if m == self.n else m // self.n
 
     def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:

@@ -35,9 +35,9 @@ class _Swap:
 
     def __call__(self, tensors: dict[str, torch.Tensor], fn):
         saved = [table[leaf] for table, leaf in self.slots]
-        for (table, leaf), name in zip(self.slots, self.names):
-            table[leaf] = tensors[name]
         try:
+            for (table, leaf), name in zip(self.slots, self.names):
+                table[leaf] = tensors[name]
             return fn()
         finally:
             for (table, leaf), t in zip(self.slots, saved):
@@ -83,7 +83,8 @@ class StackedUpdate:
     layer; a layer without them brings ``relative_action`` False and ``reach`` = ``a_h``, see ``Actor``).
     Parameters are stacked anew at each step (so gradients reach every layer's own tensors, which
     its optimiser state, Polyak averaging and ``load_state_dict`` update in place); the buffers,
-    which do not change, once. The step itself is one Adam over all layers (``_joint_optimizer``).
+    which do not change, once: build it after the layers are on their device. The step itself is
+    one Adam over all layers (``_joint_optimizer``).
     """
 
     def __init__(self, layers: list[HACLayer]):
