@@ -67,6 +67,11 @@ SETTINGS = {
     # the same tree, every node a waypoint for layers 0-1 (1 m apart), handed over at the first stuck
     "rrt_l1n_fb0": ["planner=rrt_top", "planner.smooth=false", "planner.execute_layer=1", "execute.replan=true",
                     "execute.max_replans=0", "execute.fallback=true", "budget.max_time=0.1"],
+    # the same two, tree nodes kept within 0.25 m of where layer 0's buffer has been (no node pressed to a wall)
+    "rrt_l1n_sup_fb0": ["planner=rrt_top", "planner.smooth=false", "planner.execute_layer=1", "planner.support_radius=0.25",
+                        "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "budget.max_time=0.1"],
+    "rrt_l1s_sup_fb0": ["planner=rrt_top", "planner.smooth_layer=1", "planner.smooth_threshold=3.0", "planner.support_radius=0.25",
+                        "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from envs import keys
 from envs.spaces import reached
 from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
@@ -57,7 +58,8 @@ class HACRRT(Planner):
                  interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
                  smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
-                 smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None):
+                 smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
+                 support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -84,6 +86,12 @@ class HACRRT(Planner):
         if waypoint_steps is not None and waypoint_steps < 1:
             raise ValueError(f"waypoint_steps must be >= 1 or null, got {waypoint_steps}")
         self.execute_layer, self.waypoint_steps = execute_layer, waypoint_steps
+        if support_radius is not None and support_radius <= 0:
+            raise ValueError(f"support_radius must be > 0 (in G's units) or null, got {support_radius}")
+        if support_points < 1:
+            raise ValueError(f"support_points must be >= 1, got {support_points}")
+        self.support_radius, self.support_layer, self.support_points = support_radius, support_layer, support_points
+        self._support: torch.Tensor | None = None
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.last_query: RRTQuery | None = None
 
@@ -112,7 +120,21 @@ class HACRRT(Planner):
             raise ValueError(f"smooth_layer must be in [0, {agent.k - 1}], got {self.smooth_layer}")
         self.thresholds = t
         self.dist = LearnedDistance(agent, self.ensemble_reduce)
+        self._support = self._support_points(agent) if self.support_radius is not None else None
         return self
+
+    def _support_points(self, agent) -> torch.Tensor:
+        """Where the agent has been: ``f_{S->G}`` of up to ``support_points`` states of layer
+        ``support_layer``'s replay buffer (evenly strided, no draw), for ``support_radius``."""
+        if not -agent.k <= self.support_layer < agent.k:
+            raise ValueError(f"support_layer must be in [0, {agent.k - 1}], got {self.support_layer}")
+        buf = getattr(agent.layers[self.support_layer], "buffer", None)
+        n = len(buf) if buf is not None else 0
+        if n == 0:
+            raise ValueError(f"support_radius needs layer {self.support_layer}'s replay buffer, and it is empty "
+                             "(train first, with train.save_buffers=true)")
+        idx = torch.linspace(0, n - 1, min(n, self.support_points)).long()
+        return self.context.spaces.f_state_to_goal(buf.storage[idx][keys.T_STATE].to(self.context.device))
 
     def clear_query(self) -> None:
         self.last_query: RRTQuery | None = None
@@ -252,6 +274,9 @@ class HACRRT(Planner):
         sp = self.context.spaces
         if bool(((q.tree.nodes - node).abs().amax(-1) < 1e-4).any()):
             return  # already in the tree
+        if self._support is not None and float((self._support - node).norm(dim=-1).min()) > self.support_radius:
+            q.rejected.append(node)  # nowhere near where the agent has been (e.g. pressed against a wall)
+            return
         state = sp.f_goal_to_state(node)
         if self.rewire:
             parent, edge_cost = self._best_parent(q.tree, state, node, parent, edge_cost)

@@ -89,6 +89,7 @@ EVALUATE = [
     pytest.param(["agent=oracle", "device=cuda"], "CUDA is not available here",
                  marks=pytest.mark.skipif(not NO_CUDA, reason="CUDA is available")),
     (["agent=oracle", "planner=rrt", "planner.interp_dist=-1"], "planner=rrt: interp_dist must be > 0"),
+    (["agent=oracle", "planner=rrt", "planner.support_radius=0"], "planner=rrt: support_radius must be > 0"),
     (["agent=oracle", "planner=prm", "planner.n_nodes=1"], "planner=prm: n_nodes must be >= 2"),
     (["agent=oracle", "env.map=['010','111','000']"], "free space is not connected"),
     (["agent=oracle", "env=ant"], "has no gait for env=ant"),

@@ -103,6 +103,30 @@ def test_reachability_check_is_the_collision_check():
     assert plan.status is Status.EXACT
 
 
+def test_nodes_stay_where_the_buffer_has_been_with_support_radius():
+    """Layer 0's buffer only holds states with column <= 6: with ``support_radius`` no node lands
+    farther than that radius from them, and the goal at column 9.5 is out of reach."""
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from envs import keys
+
+    agent = plane_agent(3, 5, ENV)
+    pos = torch.rand(3000, 2, generator=torch.Generator().manual_seed(0)) * torch.tensor([11.0, 6.0])
+    buf = TensorDictReplayBuffer(storage=LazyTensorStorage(3000))
+    buf.extend(TensorDict({keys.T_STATE: pos}, batch_size=[3000]))
+    agent.layers[0].buffer = buf
+    rrt = _rrt(agent, goal_bias=0.3, random_goal_prob=0.3, support_radius=0.5)
+    plan = rrt.solve(torch.tensor([1.5, 1.5]), torch.tensor([1.5, 9.5]), budget=Budget(max_time=None, max_iterations=300),
+                     rng=torch.Generator().manual_seed(0))
+    nodes = rrt.planner_data().nodes
+    assert len(nodes) > 20 and bool((nodes[:, 1] <= 6.5).all())
+    assert plan.status is Status.APPROXIMATE
+    agent.layers[0].buffer = None
+    with pytest.raises(ValueError, match="support_radius needs layer 0's replay buffer"):
+        _rrt(agent, support_radius=0.5)
+
+
 def test_smoothing_shortcuts_to_reachable_waypoints():
     agent = plane_agent(3, 5, ENV)
     s, g = torch.tensor([1.5, 1.5]), torch.tensor([9.5, 9.5])

@@ -18,3 +18,7 @@ smooth_threshold: null  # the shortcut's check -Q < this; null: smooth_layer's t
 rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
 ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean
 tie_tol: 1.0e-4         # null: Algorithm 3's plain loop (the oldest of the nearest); nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; see README)
+support_radius: null    # ours: a tree node must lie within this (G's units) of where layer support_layer's replay buffer
+                        # has been (the agent's own experience, no map); null: no such test
+support_layer: 0
+support_points: 20_000  # buffer states kept for the test (evenly strided)
