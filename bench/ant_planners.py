@@ -53,8 +53,9 @@ SETTINGS = {
     "prm_replan": ["planner=prm", "execute.replan=true"],
     "prm_l1": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
     # layer 1 walks the roadmap; an ant stuck with no re-plan left is handed to the whole hierarchy
-    "prm_l1_fb": ["planner=prm_l1", "execute.replan=true", "execute.fallback=true"],  # conf/planner/prm_l1.yaml
-    "prm_l1_fb0": ["planner=prm_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true"],
+    "prm_l1_fb": ["planner=prm_l1", "planner.max_dist=3.0", "execute.replan=true", "execute.fallback=true"],
+    "prm_l1_fb0": ["planner=prm_l1", "planner.max_dist=3.0", "execute.replan=true", "execute.max_replans=0",
+                   "execute.fallback=true"],
     "rrt_l1_fb": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
                   "execute.replan=true", "execute.fallback=true", "budget.max_time=0.1"],
     # the ant's tree (rrt_top's), its path shortcut to hops layer 1 deems within 3 of its actions and walked
@@ -69,8 +70,13 @@ SETTINGS = {
     # the same two, tree nodes kept within 0.25 m of where layer 0's buffer has been (no node pressed to a wall)
     "rrt_l1n_sup_fb0": ["planner=rrt_top", "planner.smooth=false", "planner.execute_layer=1", "planner.support_radius=0.25",
                         "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "budget.max_time=0.1"],
-    "rrt_l1s_sup_fb0": ["planner=rrt_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true",
-                        "budget.max_time=0.1"],  # conf/planner/rrt_l1.yaml
+    "rrt_l1s_sup_fb0": ["planner=rrt_l1", "planner.smooth_threshold=3.0", "execute.replan=true", "execute.max_replans=0",
+                        "execute.fallback=true", "budget.max_time=0.1"],
+    # the best of the seed-0 sweeps on 50 other pairs (bench/results/ant_sweep_l1_s0.json)
+    # conf/planner/prm_l1.yaml and rrt_l1.yaml as they are (max_dist 2, smooth_threshold 2)
+    "prm_l1_d2_fb": ["planner=prm_l1", "execute.replan=true", "execute.fallback=true"],
+    "rrt_l1_t2_fb0": ["planner=rrt_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true",
+                      "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

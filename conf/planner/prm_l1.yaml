@@ -1,10 +1,10 @@
-# The PRM walked by layers 0-1 (ours, for the ant): roadmap nodes from layer 1's buffer, edges under 3 of
-# its actions; with re-planning and the hand-over to the whole hierarchy when stuck it beat vanilla on both
-# ant checkpoints (README, the paper's experiment on the ant):
+# The PRM walked by layers 0-1 (ours, for the ant): roadmap nodes from layer 1's buffer, edges under 2 of
+# its actions (the best of 2, 3, 4 in a sweep on other pairs); with re-planning and the hand-over to the
+# whole hierarchy when stuck it beat vanilla by 5 and 16 points on two ant checkpoints (README):
 #   python evaluate.py planner=prm_l1 execute.replan=true execute.fallback=true checkpoint=<ant best.pt>
 defaults:
   - prm
   - _self_
 label: prm_l1
 layer: 1
-max_dist: 3.0
+max_dist: 2.0

@@ -1,11 +1,12 @@
 # HAC-RRT walked by layers 0-1 (ours, for the ant): rrt_top's tree with its nodes kept within 0.25 m of
 # where layer 0's buffer has been (no waypoint pressed against a wall), shortcut to hops layer 1 deems
-# within 3 of its actions; with the hand-over to the whole hierarchy at the first stuck:
+# within 2 of its actions (the best of a sweep on other pairs); with the hand-over to the whole hierarchy
+# at the first stuck it beat vanilla by 5 and 10 points on two ant checkpoints (README):
 #   python evaluate.py planner=rrt_l1 execute.replan=true execute.max_replans=0 execute.fallback=true budget.max_time=0.1 checkpoint=<ant best.pt>
 defaults:
   - rrt_top
   - _self_
 label: rrt_l1
 smooth_layer: 1
-smooth_threshold: 3.0
+smooth_threshold: 2.0
 support_radius: 0.25
