@@ -71,6 +71,9 @@ def test_summary_counts_outcome_rates():
     assert s["outcomes"] == {"reached": 1, "flipped": 1, "stuck": 2, "timed_out": 0}
     assert (s["flip_rate"], s["stuck_rate"], s["timed_out_rate"]) == (0.25, 0.5, 0.0)
     assert s["solves"] == 5 and s["solve_time_median_s"] == pytest.approx(0.3)
+    assert s["handed_over_rate"] == 0.0  # no hand-over recorded
+    ex.handed_over = torch.tensor([False, True, True, False])
+    assert summarize(ex, torch.ones(4), [0, 10])["handed_over_rate"] == 0.5
 
 
 def test_a_stuck_agent_is_replanned_from_where_it_stands():
