@@ -100,7 +100,8 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         ex = execute(planner, agent, with_policy_state(env, HierarchicalPolicy(agent)), starts, goals, budget=budget, rng=rng,
                      max_steps=env.max_steps, waypoint_steps=x.waypoint_steps, replan=x.replan, max_replans=x.max_replans,
                      stuck_window=x.stuck_window, stuck_radius=x.stuck_radius,
-                     reset_on_waypoint=x.get("reset_on_waypoint", True), fallback=x.get("fallback", False), progress=cfg.progress,
+                     reset_on_waypoint=x.get("reset_on_waypoint", True), fallback=x.get("fallback", False),
+                     handbacks=x.get("handbacks", 0), progress=cfg.progress,
                      on_plan=rec.on_plan if rec is not None else None)
         report = _report(cfg, spec.name, agent.k, source, env, starts, goals, ex, time.perf_counter() - t0, setup_time)
         path = _write_json(report, Path(cfg.out) if cfg.out else out_dir / "evaluation.json")
@@ -151,7 +152,8 @@ def _report(cfg, env_name: str, layers: int, source: str, env, starts, goals, ex
             "start": starts.tolist(), "goal": goals.tolist(), "geodesic": geo.tolist(), "success": ex.success.tolist(),
             "steps": ex.steps.tolist(), "path_length": ex.path_length.tolist(), "plan_length": ex.plan_length.tolist(),
             "plan_time": ex.plan_time.tolist(), "q_evals": ex.q_evals.tolist(), "status": ex.status,
-            "outcome": ex.outcome, "replans": ex.replans.tolist(), "handed_over": ex.handed_over.tolist(), "walked": _walked(ex),
+            "outcome": ex.outcome, "replans": ex.replans.tolist(), "handed_over": ex.handed_over.tolist(),
+            "handbacks": ex.handbacks.tolist(), "walked": _walked(ex),
             "waypoints": [p.waypoints.tolist() for p in ex.plans],
         },
     }

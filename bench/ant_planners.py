@@ -77,6 +77,10 @@ SETTINGS = {
     "prm_l1_d2_fb": ["planner=prm_l1", "execute.replan=true", "execute.fallback=true"],
     "rrt_l1_t2_fb0": ["planner=rrt_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true",
                       "budget.max_time=0.1"],
+    # the same two, a handed-over episode stuck again handed back to the planner (a fresh plan), up to 3 times
+    "prm_l1_d2_hb": ["planner=prm_l1", "execute.replan=true", "execute.fallback=true", "execute.handbacks=3"],
+    "rrt_l1_t2_hb": ["planner=rrt_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true",
+                     "execute.handbacks=3", "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

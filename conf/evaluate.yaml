@@ -31,6 +31,7 @@ execute:
   stuck_window: null  # stuck: this many actions within stuck_radius of one point (null: H ** 2)
   reset_on_waypoint: true   # each new waypoint restarts the executing layers; false: the layers below finish their subgoals
   fallback: false     # stuck with no re-plan left: the whole hierarchy takes the episode over toward its goal (vanilla HAC)
+  handbacks: 0        # fallback: a handed-over episode stuck again is re-planned from where it stands, up to this many times
   stuck_radius: null  # in G's units (cells; metres for the ant); null: twice the goal threshold
 buckets: [0, 5, 10, 20, 40, 80]   # geodesic start-goal distance bucket edges, for success by distance
 label: null           # the name tables and MLflow runs show (null: the planner config's label, else its name)

@@ -11,8 +11,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from envs.maze_rows import check_rows
 from envs.registry import ENVS, KIND, PAIRS
 from hac.errors import ConfigError
+from hac.loss import ALGOS, CRITICS
 
-ALGOS = ("ddpg", "td3")
 AGENT_KINDS = ("hac", "oracle")  # what ``agent.kind`` may name (``analysis.evaluate_run.AGENT_KINDS`` builds each)
 STRATEGIES = ("future", "final", "final_future")  # hindsight goals (``hac.transitions.HindsightGoals``)
 
@@ -123,6 +123,12 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
         _require(_is_int(v) and v >= 1, f"agent.{name} must be an integer >= 1, got {v!r}")
     _require(a.lr_actor > 0 and a.lr_critic > 0, "agent.lr_actor and agent.lr_critic must be > 0")
     _require(a.actor_objective in ("q", "logit"), f"agent.actor_objective must be q or logit, got {a.actor_objective!r}")
+    critic = a.get("critic", "sigmoid")
+    _require(critic in CRITICS, f"agent.critic must be one of {CRITICS}, got {critic!r}")
+    _require(critic != "distributional" or a.actor_objective == "q",
+             "agent.critic=distributional has no sigmoid logit to descend: set agent.actor_objective=q")
+    _require(float(a.get("alpha_init", 0.1)) > 0, f"agent.alpha_init must be > 0, got {a.get('alpha_init')!r}")
+    _require(a.get("lr_alpha") is None or a.lr_alpha > 0, f"agent.lr_alpha must be null or > 0, got {a.get('lr_alpha')!r}")
     _require(isinstance(a.relative_subgoals, bool), f"agent.relative_subgoals must be true or false, got {a.relative_subgoals!r}")
     freqs = list(a.fourier_freqs)
     _require(all(isinstance(f, (int, float)) and f > 0 for f in freqs),
@@ -187,6 +193,8 @@ def validate_evaluation(cfg: DictConfig) -> None:
         v = x.get(name)
         _require(v is None or (_is_int(v) and v >= 1), f"execute.{name} must be null or an integer >= 1, got {v!r}")
     _require(_is_int(x.max_replans) and x.max_replans >= 0, f"execute.max_replans must be an integer >= 0, got {x.max_replans!r}")
+    hb = x.get("handbacks", 0)
+    _require(_is_int(hb) and hb >= 0, f"execute.handbacks must be an integer >= 0, got {hb!r}")
     for name in ("replan", "fallback", "reset_on_waypoint"):
         v = x.get(name, False)
         _require(isinstance(v, bool), f"execute.{name} must be true or false, got {v!r}")

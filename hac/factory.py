@@ -47,8 +47,10 @@ def agent_spec(cfg: DictConfig) -> AgentSpec:
     x = a.exploration
     return AgentSpec(
         layers=int(cfg.layers), H=int(a.H),
-        loss=LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg, actor_objective=a.actor_objective),
+        loss=LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg, actor_objective=a.actor_objective,
+                        critic=str(a.get("critic", "sigmoid")), target_entropy=a.get("target_entropy")),
         n_critics=a.n_critics, hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic,
+        lr_alpha=a.get("lr_alpha"), alpha_init=float(a.get("alpha_init", 0.1)),
         target_tau=a.target_tau, policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size,
         relative_subgoals=bool(a.relative_subgoals), relative_inputs=bool(a.get("relative_inputs", False)),
         fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(x.random_prob, x.noise, x.lambda_test),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from tensordict import TensorDict
@@ -11,8 +12,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs.keys import TRANSITION_KEYS
 from envs.spaces import Box
-from hac.loss import LossConfig, actor_loss, critic_loss, target_noise_shape
-from hac.networks import Actor, BoundedCritic
+from hac.loss import LossConfig, actor_loss, critic_loss, noise_shapes, validate
+from hac.networks import Actor, BoundedCritic, CategoricalCritic
 
 
 class HACLayer(nn.Module):
@@ -24,7 +25,9 @@ class HACLayer(nn.Module):
     relative to the state's (``networks._inputs``).
     ``target_tau`` None means no target networks (as in the original HAC); a value in (0, 1]
     keeps Polyak-averaged copies (TD3 uses 0.005). ``policy_delay`` updates the actor every that
-    many critic updates (TD3: 2).
+    many critic updates (TD3: 2). ``loss.algo`` "sac" gives a Gaussian actor and a learned
+    temperature ``log_alpha`` (starting at ``log(alpha_init)``, stepped at ``lr_alpha``, default
+    ``lr_actor``); ``loss.critic`` "distributional" a ``CategoricalCritic``.
     """
 
     def __init__(
@@ -51,12 +54,22 @@ class HACLayer(nn.Module):
         f_state_to_action=None,
         fourier_freqs: tuple[float, ...] = (),
         relative: tuple | None = None,
+        alpha_init: float = 0.1,
+        lr_alpha: float | None = None,
     ):
         super().__init__()
+        validate(loss)
         self.index, self.H, self.loss_cfg = index, H, loss
         self.goal_box, self.action_box = goal_box, action_box
-        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action, fourier_freqs, relative)
-        self.critic = BoundedCritic(state_box, goal_box, action_box, H, n_critics, hidden, depth, fourier_freqs, relative)
+        sac = loss.algo == "sac"
+        self.actor = Actor(state_box, goal_box, action_box, hidden, depth, reach, f_state_to_action, fourier_freqs, relative,
+                           gaussian=sac)
+        critic_cls = CategoricalCritic if loss.critic == "distributional" else BoundedCritic
+        self.critic = critic_cls(state_box, goal_box, action_box, H, n_critics, hidden, depth, fourier_freqs, relative)
+        if sac:
+            if alpha_init <= 0:
+                raise ValueError(f"agent.alpha_init must be > 0, got {alpha_init}")
+            self.log_alpha = nn.Parameter(torch.full((1,), math.log(alpha_init)))
         self.target_tau = target_tau
         if target_tau is not None:
             self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
@@ -64,10 +77,10 @@ class HACLayer(nn.Module):
         self.to(device)
         # one optimiser, one step for both networks (fused: one kernel for all parameters)
         fused = torch.device(device).type in ("cpu", "cuda")
-        self.optimizer = torch.optim.Adam(
-            [{"params": self.actor.parameters(), "lr": lr_actor}, {"params": self.critic.parameters(), "lr": lr_critic}],
-            fused=fused,
-        )
+        groups = [{"params": self.actor.parameters(), "lr": lr_actor}, {"params": self.critic.parameters(), "lr": lr_critic}]
+        if sac:
+            groups.append({"params": [self.log_alpha], "lr": lr_actor if lr_alpha is None else lr_alpha})
+        self.optimizer = torch.optim.Adam(groups, fused=fused)
         self.policy_delay = policy_delay
         self.generator = generator  # replay sampling (CPU indices)
         self.noise_generator = noise_generator  # TD3's target noise, on the layer's device (None: torch's global RNG)
@@ -92,19 +105,22 @@ class HACLayer(nn.Module):
         target-noise draws (``hac.loss.target_noise_shape``). ``update`` calls it as it is;
         ``hac.stacked`` calls it for all layers at once (with their parameters joined in place of
         this layer's: every output gains a leading layer dimension)."""
-        t_actor = self.target_actor if self.target_tau is not None else self.actor
+        sac = self.loss_cfg.algo == "sac"
+        t_actor = self.target_actor if self.target_tau is not None and not sac else self.actor  # SAC: no target actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
-        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, noise)
+        log_alpha = self.log_alpha if sac else None
+        c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, noise, log_alpha)
         out = {"critic_loss": c_loss, "q": q.detach(), "y": y}
         if actor_step:
-            out["actor_loss"] = actor_loss(self.actor, self.critic, batch, self.loss_cfg)
+            out["actor_loss"] = actor_loss(self.actor, self.critic, batch, self.loss_cfg, noise, log_alpha)
         return out
 
-    def target_noise(self, shape: tuple[int, ...]) -> torch.Tensor | None:
-        """TD3's standard normal target-noise draws from this layer's ``noise_generator`` (None for DDPG)."""
-        if self.loss_cfg.algo != "td3":
-            return None
-        return torch.randn(shape, generator=self.noise_generator, device=self.actor.a_c.device)
+    def draw_noise(self, batch) -> dict[str, torch.Tensor]:
+        """The standard normal draws this layer's loss needs for ``batch`` (``hac.loss.noise_shapes``:
+        none for DDPG, TD3's target noise, SAC's two action samples), from its ``noise_generator``."""
+        shapes = noise_shapes(batch, self.action_box.dim, self.loss_cfg.algo)
+        dev = self.actor.a_c.device
+        return {name: torch.randn(shape, generator=self.noise_generator, device=dev) for name, shape in shapes.items()}
 
     def update(self, batch: TensorDict | None = None) -> dict[str, torch.Tensor]:
         """One gradient step of critic and (every ``policy_delay`` steps) actor on a sampled batch.
@@ -118,7 +134,7 @@ class HACLayer(nn.Module):
             batch = self.buffer.sample(self.batch_size)
         self.n_updates += 1
         actor_step = self.n_updates % self.policy_delay == 0
-        out = self(batch, self.target_noise(target_noise_shape(batch, self.action_box.dim)), actor_step)
+        out = self(batch, self.draw_noise(batch), actor_step)
         loss = out["critic_loss"] + out["actor_loss"] if actor_step else out["critic_loss"]
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -128,6 +144,8 @@ class HACLayer(nn.Module):
         stats = {"critic_loss": out["critic_loss"].detach(), "q_mean": out["q"].mean(), "target_mean": out["y"].mean()}
         if actor_step:
             stats["actor_loss"] = out["actor_loss"].detach()
+        if hasattr(self, "log_alpha"):
+            stats["alpha"] = self.log_alpha.detach().exp()[0]
         return stats
 
     @torch.no_grad()

@@ -19,6 +19,18 @@ def normalize(x: torch.Tensor, box: Box) -> torch.Tensor:
     return (x - box.center) / box.half_range
 
 
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+def squashed_gaussian_log_prob(u: torch.Tensor, eps: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """``log p(tanh(u))`` summed over the last dim, for ``u = mean + exp(log_std) * eps``:
+    ``sum(-eps^2 / 2 - log_std - log(2 pi) / 2) - sum log(1 - tanh(u)^2)``, the latter in the
+    stable form ``2 (log 2 - u - softplus(-2u))``."""
+    gauss = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    return gauss - (2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))).sum(-1)
+
+
+
 class Features(nn.Module):
     """Input encoding of normalised inputs: ``x`` itself, plus ``sin/cos(pi * f * x)`` for each
     frequency ``f`` (Fourier features; they let a small MLP fit the sharp edges walls put in Q)."""
@@ -109,16 +121,20 @@ class Actor(nn.Module):
     The ``relative_action`` buffer (True with ``reach``; not saved) lets ``hac.stacked`` run a layer
     without ``reach`` through the same code as one with it: there it is False and ``reach`` is
     ``a_h``, which gives ``a_c + a_h * tanh(.)`` exactly.
+
+    ``gaussian`` (SAC): the network also outputs a log standard deviation, and ``sample`` draws
+    ``squash(mean + std * eps)`` with its log-density; ``forward`` stays the mean's action (test time).
     """
 
     def __init__(self, state: Box, goal: Box, action: Box, hidden: int = 64, depth: int = 3,
                  reach: torch.Tensor | None = None, f_state_to_action=None, freqs: tuple[float, ...] = (),
-                 relative: tuple | None = None):
+                 relative: tuple | None = None, gaussian: bool = False):
         super().__init__()
         self.state_box, self.goal_box, self.action_box = state, goal, action
+        self.gaussian = gaussian
         extra = _register_relative(self, relative)
         self.features = Features(state.dim + goal.dim + extra, freqs)
-        self.net = EnsembleMLP(1, self.features.out_dim, action.dim, hidden, depth)
+        self.net = EnsembleMLP(1, self.features.out_dim, action.dim * (2 if gaussian else 1), hidden, depth)
         self.f_state_to_action = f_state_to_action
         self.register_buffer("reach", None if reach is None else reach.clone().float())
         self.register_buffer("relative_action", torch.tensor(reach is not None), persistent=False)
@@ -126,10 +142,32 @@ class Actor(nn.Module):
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
 
-    def pre_tanh(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    def _out(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         x = torch.cat(_inputs(self, s, g), -1)
         out = self.net(self.features(x))
         return out[0] if self.net.stacked_layers is None else out[:, 0]
+
+    def pre_tanh(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        """The pre-tanh action (a Gaussian actor's mean)."""
+        out = self._out(s, g)
+        return out[..., : self.action_box.dim] if self.gaussian else out
+
+    def gaussian_params(self, s: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A Gaussian actor's pre-tanh mean and log std, the latter squashed into [LOG_STD_MIN, LOG_STD_MAX]."""
+        if not self.gaussian:
+            raise ValueError("this actor is deterministic (agent.algo ddpg/td3): it has no Gaussian to sample")
+        mean, raw = self._out(s, g).chunk(2, dim=-1)
+        return mean, LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(raw) + 1.0)
+
+    def sample(self, s: torch.Tensor, g: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(action, log_prob, mean)`` for standard normal draws ``eps`` (shaped as the action):
+        ``u = mean + std * eps``, the action ``squash(u)``, and ``log_prob`` the log-density of
+        ``tanh(u)`` (the action normalised to [-1, 1] per dimension; the box's scale is a constant
+        and the clip to the box is ignored): ``log N(u) - sum log(1 - tanh(u)^2)``."""
+        mean, log_std = self.gaussian_params(s, g)
+        u = mean + log_std.exp() * eps
+        return self.squash(s, u), squashed_gaussian_log_prob(u, eps, log_std), mean
+
 
     def squash(self, s: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
         """Pre-tanh activation -> action in the box."""
@@ -170,3 +208,46 @@ class BoundedCritic(nn.Module):
 
     def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
         return -self.H * torch.sigmoid(self.logits(s, g, a, detach))
+
+
+class CategoricalCritic(nn.Module):
+    """A distributional ``Q``: a categorical distribution over the number of this layer's actions
+    still to go, ``d in {0, ..., H}`` (SoRB's choice: HAC's Q counts actions to the goal, capped at
+    H), for an ensemble of ``n``. ``Q = E[-d]`` lies in [-H, 0] by construction. Returns
+    ``(n, ...)`` like ``BoundedCritic``; ``log_probs`` gives the distribution ``(n, ..., H + 1)``.
+
+    The logits start with an offset on ``d = 0`` that makes an untrained critic read about -0.067,
+    optimistic as ``BoundedCritic``.
+    """
+
+    def __init__(self, state: Box, goal: Box, action: Box, H: int, n: int = 1, hidden: int = 64, depth: int = 3,
+                 freqs: tuple[float, ...] = (), relative: tuple | None = None):
+        super().__init__()
+        self.H = H
+        extra = _register_relative(self, relative)
+        self.features = Features(state.dim + goal.dim + extra + action.dim, freqs)
+        self.net = EnsembleMLP(n, self.features.out_dim, H + 1, hidden, depth)
+        offset = torch.zeros(H + 1)
+        offset[0] = math.log(H * (H + 1) / 2 / 0.067 - H)  # E[d] = (sum_j j) / (e^c + H) = 0.067
+        self.register_buffer("logit_offset", offset)
+        self.register_buffer("atoms", -torch.arange(H + 1, dtype=torch.float32))  # the values -d
+        for name, t in (("s_c", state.center), ("s_h", state.half_range), ("g_c", goal.center),
+                        ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
+            self.register_buffer(name, t.clone().float())
+
+    def log_probs(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """``log P(d = j)``, ``(n, ..., H + 1)``. ``detach``: the weights act as constants."""
+        x = torch.cat([*_inputs(self, s, g), (a - self.a_c) / self.a_h], -1)
+        return torch.log_softmax(self.net(self.features(x), detach) + self.logit_offset, -1)
+
+    def logits(self, s, g, a, detach: bool = False):
+        raise ValueError("the distributional critic has no sigmoid logit: use agent.actor_objective=q with agent.critic=distributional")
+
+    def quantile(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, level: float) -> torch.Tensor:
+        """``-d_level``: minus the ``level``-quantile of the steps to go (``level`` 0.9: a pessimistic
+        distance), ``(n, ...)``."""
+        cdf = self.log_probs(s, g, a).exp().cumsum(-1)
+        return -(cdf < level).sum(-1).clamp(max=self.H).float()
+
+    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        return (self.log_probs(s, g, a, detach).exp() * self.atoms).sum(-1)

@@ -25,7 +25,8 @@ from hac.agent import HACAgent
 
 class Exploration(NamedTuple):
     """Per-layer exploration while training (Levy et al.): a uniform random action with
-    probability ``random_prob``, else the policy plus Gaussian noise of ``noise`` x half-range."""
+    probability ``random_prob``, else the policy plus Gaussian noise of ``noise`` x half-range (a
+    SAC layer's Gaussian actor instead samples its own action; ``noise`` is unused there)."""
 
     random_prob: float = 0.2
     noise: float = 0.1
@@ -73,8 +74,11 @@ class HierarchicalPolicy(TensorDictModuleBase):
         if not self.explore:
             return greedy, no_test
         box, ex, B = layer.action_box, self.exploration, s.shape[0]
-        noise = torch.randn(greedy.shape, generator=self.generator, device=s.device) * ex.noise * box.half_range
-        noisy = torch.maximum(torch.minimum(greedy + noise, box.high), box.low)
+        eps = torch.randn(greedy.shape, generator=self.generator, device=s.device)
+        if layer.actor.gaussian:
+            noisy = layer.actor.sample(s, g, eps)[0]
+        else:
+            noisy = torch.maximum(torch.minimum(greedy + eps * ex.noise * box.half_range, box.high), box.low)
         uniform = box.low + self._rand(greedy.shape, s.device) * (box.high - box.low)
         use_random = (self._rand((B,), s.device) < ex.random_prob).unsqueeze(-1)
         action = torch.where(inherited_test.unsqueeze(-1), greedy, torch.where(use_random, uniform, noisy))

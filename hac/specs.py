@@ -30,6 +30,8 @@ class AgentSpec:
     depth: int = 3
     lr_actor: float = 1e-3
     lr_critic: float = 1e-3
+    lr_alpha: float | None = None
+    alpha_init: float = 0.1
     target_tau: float | None = None
     policy_delay: int = 1
     buffer_size: int = 1_000_000
@@ -50,7 +52,7 @@ class AgentSpec:
                 action_box=spaces.action if i == 0 else spaces.subgoal, H=H, loss=self.loss, n_critics=self.n_critics,
                 hidden=self.hidden, depth=self.depth, lr_actor=self.lr_actor, lr_critic=self.lr_critic,
                 target_tau=self.target_tau, policy_delay=self.policy_delay, buffer_size=self.buffer_size,
-                batch_size=self.batch_size, device=self.device,
+                batch_size=self.batch_size, device=self.device, alpha_init=self.alpha_init, lr_alpha=self.lr_alpha,
                 generator=torch.Generator().manual_seed(seed + 100 + i),  # replay sampling draws CPU indices
                 noise_generator=torch.Generator(device=self.device).manual_seed(seed + 200 + i),
                 reach=spaces.subgoal_reach(H**i) if (i > 0 and self.relative_subgoals) else None,

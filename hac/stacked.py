@@ -18,7 +18,6 @@ from tensordict import TensorDict, TensorDictBase
 
 from envs.keys import TRANSITION_KEYS
 from hac.layer import HACLayer
-from hac.loss import target_noise_shape
 
 
 class _Swap:
@@ -120,7 +119,7 @@ class StackedUpdate:
         for la in layers:
             la.n_updates += 1
         actor_step = first.n_updates % first.policy_delay == 0
-        noise = first.target_noise(target_noise_shape(batch, first.action_box.dim))  # layer 0's stream for all
+        noise = first.draw_noise(batch)  # layer 0's stream for all
         state = {**self._stacked_params(), **self.buffers}
         out = self._swap(state, lambda: self.template(batch, noise, actor_step))
         loss = out["critic_loss"].sum() + out["actor_loss"].sum() if actor_step else out["critic_loss"].sum()
@@ -134,6 +133,8 @@ class StackedUpdate:
         stats = {"critic_loss": out["critic_loss"].detach(), "q_mean": out["q"].mean((1, 2)), "target_mean": out["y"].mean(1)}
         if actor_step:
             stats["actor_loss"] = out["actor_loss"].detach()
+        if hasattr(first, "log_alpha"):
+            stats["alpha"] = torch.cat([la.log_alpha.detach() for la in layers]).exp()
         return stats
 
     def _joint_optimizer(self) -> torch.optim.Optimizer:

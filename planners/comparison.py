@@ -75,6 +75,7 @@ def summarize(ex: Execution, geodesic: torch.Tensor, buckets: list[float]) -> di
         "path_length_ratio_median": _q((ex.path_length / geo)[succ], 0.5),
         "replans_mean": float(ex.replans.float().mean()),
         "handed_over_rate": float(ex.handed_over.float().mean()) if ex.handed_over is not None else 0.0,
+        "handbacks_mean": float(ex.handbacks.float().mean()) if ex.handbacks is not None else 0.0,
         "status": {s: ex.status.count(s) for s in sorted(set(ex.status))},
         "outcomes": {o: ex.outcome.count(o) for o in OUTCOMES},
     }

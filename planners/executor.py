@@ -10,7 +10,8 @@ whatever waypoint was being pursued. An env failure (``keys.FAILED``: an ant tha
 episode as a failure. An episode that stays within ``stuck_radius`` of one point for
 ``stuck_window`` actions is stuck: with ``replan`` it is re-planned from where it stands; with
 ``fallback``, once no re-plan is left, the whole hierarchy takes it over toward its goal (vanilla
-HAC for the rest of the episode). Every episode ends ``reached``, ``flipped``, ``stuck`` or
+HAC for the rest of the episode) and, with ``handbacks``, handed back to the planner (a fresh plan
+from where it stands) when it is stuck there too. Every episode ends ``reached``, ``flipped``, ``stuck`` or
 ``timed_out`` (``planners.outcomes``).
 Nothing here depends on the env beyond the space mappings and ``queue_reset``.
 """
@@ -48,6 +49,7 @@ class Execution:
     plan_length: torch.Tensor
     replans: torch.Tensor
     handed_over: torch.Tensor | None = None  # (N,) bool: stuck with no re-plan left, the whole hierarchy took over
+    handbacks: torch.Tensor | None = None  # (N,) times a handed-over episode, stuck again, was re-planned
     failed: torch.Tensor | None = None  # (N,) bool: the env flagged a failure (a flip)
     ended: torch.Tensor | None = None  # (N,) actions run until the episode ended (reached, failed or out of time)
     trajectory: torch.Tensor | None = None  # (T + 1, N, dim G): where each episode was, step by step
@@ -68,7 +70,7 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
             max_replans: int = 3, stuck_window: int | None = None, stuck_radius: float | None = None,
-            reset_on_waypoint: bool = True, fallback: bool = False,
+            reset_on_waypoint: bool = True, fallback: bool = False, handbacks: int = 0,
             progress: bool = False, on_plan: Callable[[int, PlanResult, Planner], None] | None = None) -> Execution:
     """Plan and run one episode per (start, goal) pair, ``starts``, ``goals (N, dim G)``: the env is
     reset there first and each plan starts from the state the reset gave.
@@ -86,6 +88,9 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     ``fallback``: an episode stuck with no re-plan left (``max_replans`` spent, or ``replan`` off) is
     handed to the whole hierarchy, restarted with the episode's goal, for the rest of the episode
     (plans executed by lower layers only; with the top layer executing there is nothing to hand to).
+    ``handbacks``: a handed-over episode stuck again is handed back to the planner, re-planned from
+    where it stands (up to this many times; at its next stuck it is handed over again): the two
+    take turns, each getting the ant out of where the other is stuck.
     ``progress``: a progress bar over the plans (planning is the slow part). ``on_plan(episode,
     plan, planner)`` is called after every solve (first plans and re-plans), while the planner still
     holds that query's tree or roadmap (for visualisation).
@@ -122,6 +127,8 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         raise ValueError(f"stuck_window must be >= 1 action, got {window}")
     if radius <= 0:
         raise ValueError(f"stuck_radius must be > 0 (in G's units), got {radius}")
+    if int(handbacks) < 0:
+        raise ValueError(f"handbacks must be >= 0, got {handbacks}")
 
     out = Execution(
         success=torch.zeros(n, dtype=torch.bool), steps=torch.full((n,), max_steps), path_length=torch.zeros(n),
@@ -129,7 +136,8 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         pi_evals=torch.tensor([p.stats.pi_evals for p in plans]), nodes=torch.tensor([p.stats.nodes for p in plans]),
         n_waypoints=torch.tensor([len(p.waypoints) for p in plans]),
         plan_length=torch.tensor([plan_length(sp.f_state_to_goal(s0[b]), plans[b].waypoints) for b in range(n)]),
-        replans=torch.zeros(n, dtype=torch.long), status=[p.status.value for p in plans], plans=list(plans),
+        replans=torch.zeros(n, dtype=torch.long), handbacks=torch.zeros(n, dtype=torch.long),
+        status=[p.status.value for p in plans], plans=list(plans),
     )
     states = [s0.cpu()]
     clock = StillClock(sp.f_state_to_goal(s0), radius)
@@ -143,6 +151,19 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     done = torch.zeros(n, dtype=torch.bool, device=dev)
     handed = torch.zeros(n, dtype=torch.bool, device=dev)  # taken over by the whole hierarchy
     hand_now = torch.zeros(n, dtype=torch.bool, device=dev)
+    ever = torch.zeros(n, dtype=torch.bool, device=dev)  # handed over at least once
+
+    def replan_from(b: int, state: torch.Tensor) -> None:
+        """Episode b's new plan from ``state``, its cost added to the episode's."""
+        plans[b] = solve(b, state)
+        if plans[b].layer != m:
+            raise ValueError("a re-plan must be executed by the same layer as the first plan")
+        idx[b] = 0
+        st = plans[b].stats
+        out.plan_time[b] += st.wall_time
+        out.q_evals[b] += st.q_evals
+        out.pi_evals[b] += st.pi_evals
+
     for t in range(max_steps):
         s = td.get(keys.OBS)
         for b in torch.nonzero(need & ~done & ~handed).reshape(-1).tolist():
@@ -187,33 +208,33 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
         if replan:
             missed |= stuck & left & ~handed
             clock.restart(stuck, sp.f_state_to_goal(s2))
+        back = stuck & handed & (out.handbacks.to(dev) < int(handbacks))  # stuck under the whole hierarchy too
         hand_now = stuck & ~left & ~handed if whole is not None else torch.zeros_like(stuck)
-        if bool(hand_now.any()):
-            handed |= hand_now
-            clock.restart(hand_now, sp.f_state_to_goal(s2))
+        if bool(hand_now.any() | back.any()):
+            handed = (handed | hand_now) & ~back
+            ever |= hand_now
+            clock.restart(hand_now | back, sp.f_state_to_goal(s2))
         advance = (hit | missed) & ~done
         fresh = torch.zeros(n, dtype=torch.bool, device=dev)
         for b in torch.nonzero(advance).reshape(-1).tolist():
             if bool(missed[b]) and replan and int(out.replans[b]) < max_replans:
-                plans[b] = solve(b, s2[b])
-                if plans[b].layer != m:
-                    raise ValueError("a re-plan must be executed by the same layer as the first plan")
-                idx[b] = 0
+                replan_from(b, s2[b])
                 fresh[b] = True
                 out.replans[b] += 1
-                st = plans[b].stats
-                out.plan_time[b] += st.wall_time
-                out.q_evals[b] += st.q_evals
-                out.pi_evals[b] += st.pi_evals
             else:
                 idx[b] += 1
+        for b in torch.nonzero(back & ~done).reshape(-1).tolist():
+            replan_from(b, s2[b])
+            fresh[b] = True
+            out.handbacks[b] += 1
+        advance = advance | (back & ~done)
         spent = torch.where(advance, 0, spent)
         need = advance
         td = step_mdp(td)
     out.states = torch.stack(states)
     out.trajectory = sp.f_state_to_goal(out.states)
     out.failed, out.ended, out.solve_time = failed, ended, torch.tensor(solve_times)
-    out.handed_over = handed.cpu()
+    out.handed_over = ever.cpu()
     out.outcome = classify(out.success, failed, out.trajectory, ended, window, radius)
     return out
 

@@ -37,11 +37,13 @@ def _qmap_corr(cfg, checkpoint=None) -> list[float]:
     return QMapProbe(env.walls, default_qmap_goal(env), env.geodesic, per_cell=2)(agent)[1]
 
 
-def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path):
+@pytest.mark.parametrize("agent", [[], ["agent=sac"], ["agent.critic=distributional", "agent.actor_objective=q"]],
+                         ids=["ddpg", "sac", "distributional"])
+def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path, agent):
     cfg = _cfg(conf_dir, ["env=two_rooms", "layers=2", "agent.H=4", "seed=0", "train.total_steps=8000",
                           "train.num_envs=8", "train.learning_starts=1000", "train.updates_per_batch=60",
                           "train.eval_every=2000", "agent.batch_size=128",
-                          "train.collector=sync", "train.evaluator=inline"])  # bit-reproducible
+                          "train.collector=sync", "train.evaluator=inline", *agent])  # bit-reproducible
     before = _untrained_success(cfg)
     corr_before = _qmap_corr(cfg)
     res = train_from_config(cfg, tmp_path)

@@ -60,7 +60,7 @@ def test_td3_uses_the_minimum_over_the_ensemble():
     layer = agent.layers[0]
     s, batch = _batch(8, done=False)
     cfg = LossConfig(algo="td3", target_noise=0.0)
-    _, q, y = critic_loss(layer.critic, layer.critic, layer.actor, batch, cfg, 5, noise=torch.zeros(8, 2))
+    _, q, y = critic_loss(layer.critic, layer.critic, layer.actor, batch, cfg, 5, noise={"target": torch.zeros(8, 2)})
     q2 = layer.critic(s, s, layer.actor(s, s)).min(0).values
     assert torch.allclose(y, (-1 + 0.98 * q2).clamp(-5, 0), atol=1e-6)
 

@@ -184,3 +184,42 @@ def test_waypoints_restart_the_hierarchy_only_when_told(monkeypatch):
         assert ex.outcome == ["reached"] and int(ex.replans[0]) == 0
         counts[reset] = sum(restarts)
     assert counts == {True: 3, False: 1}  # the start, then each of the two waypoints passed
+
+
+def test_a_handed_over_episode_stuck_again_is_handed_back_to_the_planner():
+    """The goal lies straight across the wall (column 5) from the start. The first plan walks
+    straight at it and sticks; the whole hierarchy, handed the episode, walks straight at it too and
+    sticks again. With ``handbacks`` the planner then plans afresh from there, through the door, and
+    the goal is reached; without, the episode ends stuck."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = plane_agent(2, 5, env)
+
+    class Straight(PLANNERS["vanilla"]):
+        calls = 0
+
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            Straight.calls += 1
+            if Straight.calls > 1:  # from where it is stuck: down to the door, through it, up to the goal
+                plan.waypoints = torch.cat([torch.tensor([[2.5, 4.5], [2.5, 5.5]]), plan.waypoints])
+            plan.layer = 0
+            return plan
+
+    s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[1.5, 8.5]])
+    tenv = with_policy_state(env, HierarchicalPolicy(agent))
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    for handbacks in (0, 1):
+        Straight.calls = 0
+        ex = execute(Straight().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                     max_steps=100, waypoint_steps=1000, replan=True, max_replans=0, stuck_window=8, stuck_radius=0.3,
+                     fallback=True, handbacks=handbacks)
+        assert bool(ex.handed_over[0]) and int(ex.handbacks[0]) == handbacks
+        assert Straight.calls == 1 + handbacks
+        if handbacks:
+            assert ex.outcome == ["reached"], ex.outcome
+            assert 16 < int(ex.steps[0]) < 16 + 30  # stuck twice (8 actions each), then around through the door
+        else:
+            assert ex.outcome == ["stuck"]
+    with pytest.raises(ValueError, match="handbacks must be >= 0"):
+        execute(Straight().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                max_steps=10, handbacks=-1)

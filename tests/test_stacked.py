@@ -10,14 +10,14 @@ from envs import keys
 from envs.point_maze import PointMazeEnv
 from hac.agent import HACAgent
 from hac.layer import HACLayer
-from hac.loss import LossConfig
+from hac.loss import LossConfig, noise_shapes
 from hac.stacked import StackedUpdate, can_stack
 
 
-def _agent(objective="logit", n_critics=1, tau=0.005, relative=True):
+def _agent(objective="logit", n_critics=1, tau=0.005, relative=True, algo="ddpg", critic="sigmoid"):
     sp = PointMazeEnv(num_envs=1, seed=0).spaces
     k, H = 3, 5
-    cfg = LossConfig(actor_reg=0.05, actor_objective=objective)
+    cfg = LossConfig(actor_reg=0.05, actor_objective=objective, algo=algo, critic=critic)
     torch.manual_seed(0)
     layers = [HACLayer(i, sp.state, sp.goal if i == k - 1 else sp.subgoal, sp.action if i == 0 else sp.subgoal, H, cfg,
                        n_critics=n_critics, target_tau=tau, batch_size=32, buffer_size=1000,
@@ -39,15 +39,26 @@ def _batches(k, n=32, seed=1):
     return out
 
 
-@pytest.mark.parametrize("objective, n_critics, tau, relative", [("logit", 1, 0.005, True), ("q", 2, None, True),
-                                                                 ("logit", 2, 0.005, False)])
-def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, relative):
-    a = _agent(objective, n_critics, tau, relative)
+@pytest.mark.parametrize("objective, n_critics, tau, relative, algo, critic", [
+    ("logit", 1, 0.005, True, "ddpg", "sigmoid"), ("q", 2, None, True, "ddpg", "sigmoid"),
+    ("logit", 2, 0.005, False, "ddpg", "sigmoid"), ("logit", 2, 0.005, True, "td3", "sigmoid"),
+    ("q", 2, 0.005, True, "sac", "sigmoid"), ("logit", 2, 0.005, False, "sac", "sigmoid"),
+    ("q", 2, 0.005, True, "td3", "distributional"), ("q", 1, None, True, "ddpg", "distributional"),
+    ("q", 2, 0.005, True, "sac", "distributional")])
+def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, relative, algo, critic):
+    a = _agent(objective, n_critics, tau, relative, algo, critic)
     b = copy.deepcopy(a)
     assert can_stack(list(b.layers))
     stacked = StackedUpdate(list(b.layers))
+    draws = {}  # the same noise draws for both (the stacked pass draws all layers' from layer 0's stream)
+    for i, la in enumerate(a.layers):
+        la.draw_noise = lambda batch, i=i: draws[i]
+    b.layers[0].draw_noise = lambda batch: {n: torch.stack([draws[i][n] for i in range(3)]) for n in draws[0]}
+    g = torch.Generator().manual_seed(5)
     for _ in range(3):
         batches = _batches(3)
+        for i in range(3):
+            draws[i] = {n: torch.randn(shape, generator=g) for n, shape in noise_shapes(batches[i], 2, algo).items()}
         ref = [la.update(bt) for la, bt in zip(a.layers, batches)]
         got = stacked.step(batches)
         assert set(got) == set(ref[0])

@@ -2,7 +2,8 @@
 # agent=hac_original gives the original code's settings.
 kind: hac            # trained (a checkpoint); agent=oracle: the exact analytic agent
 H: 5                 # actions per layer window
-algo: ddpg           # ddpg | td3
+algo: ddpg           # ddpg | td3 | sac (agent=td3, agent=sac: their usual companions)
+critic: sigmoid      # sigmoid: Q = -H sigmoid(z); distributional: a categorical over the 0..H actions to go (needs actor_objective=q)
 n_critics: 1         # critic ensemble size
 hidden: 64
 depth: 3
