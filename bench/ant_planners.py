@@ -81,6 +81,10 @@ SETTINGS = {
     "prm_l1_d2_hb": ["planner=prm_l1", "execute.replan=true", "execute.fallback=true", "execute.handbacks=3"],
     "rrt_l1_t2_hb": ["planner=rrt_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true",
                      "execute.handbacks=3", "budget.max_time=0.1"],
+    "rrt_l1_s15_hb": ["planner=rrt_l1", "planner.support_radius=0.15", "execute.replan=true", "execute.max_replans=0",
+                      "execute.fallback=true", "execute.handbacks=3", "budget.max_time=0.1"],
+    "rrt_l1_t15_hb": ["planner=rrt_l1", "planner.smooth_threshold=1.5", "execute.replan=true", "execute.max_replans=0",
+                      "execute.fallback=true", "execute.handbacks=3", "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

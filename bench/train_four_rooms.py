@@ -3,7 +3,9 @@
     python bench/train_four_rooms.py --seeds 0 1 2 3 4 [--out bench/results/x.json] [hydra overrides ...]
 
 Writes JSON: per seed the env steps/s (with updates), wall time, env steps, the test-success curve,
-and the wall time and env steps at which test success first reaches 50%, 80% and 90%. Test
+the wall time and env steps at which test success first reaches 50%, 80% and 90%, and each layer's
+Q-map rank correlation with the geodesic distance (``best.pt``, the Q-map probe's fixed goal: the
+planners need the critics to be good distances, not only the policies to succeed). Test
 protocol: the trainer's 50 fixed, seeded (start, goal) pairs drawn uniformly over free space, no
 noise, no subgoal testing, success = goal reached within the episode limit.
 """
@@ -21,7 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
+from analysis.qmap_probe import QMapProbe, default_qmap_goal  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
+from hac.checkpoint import load_checkpoint  # noqa: E402
+from hac.factory import agent_from_checkpoint, build_checked  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
@@ -32,6 +37,13 @@ def first_reach(curve, level):
         if p.success >= level:
             return {"wall_time": round(p.wall_time, 2), "env_steps": p.env_steps}
     return None
+
+
+def qmap_correlations(checkpoint: Path) -> list[float]:
+    """Each layer's rank correlation of -Q with the geodesic distance to the probe's goal."""
+    agent, spec = agent_from_checkpoint(load_checkpoint(checkpoint), "cpu")
+    env = build_checked(spec, 1, 0)
+    return [round(c, 4) for c in QMapProbe(env.walls, default_qmap_goal(env), env.geodesic, per_cell=2)(agent)[1]]
 
 
 def main() -> None:
@@ -47,6 +59,8 @@ def main() -> None:
             cfg = compose("train", overrides=["logger=none", "train.progress=false", f"seed={seed}", *args.overrides])
         with tempfile.TemporaryDirectory() as out:
             res = train_from_config(cfg, out)
+            best = res.last_checkpoint.parent / "best.pt"
+            corr = qmap_correlations(best if best.exists() else res.last_checkpoint)
         run = {
             "seed": seed,
             "env_steps": res.env_steps,
@@ -54,6 +68,7 @@ def main() -> None:
             "env_steps_per_s": round(res.env_steps / max(res.wall_time, 1e-9), 1),
             "best_success": res.best_success,
             "first_reach": {f"{int(lv * 100)}%": first_reach(res.curve, lv) for lv in LEVELS},
+            "qmap_rank_corr": corr,
             "curve": [{"env_steps": p.env_steps, "wall_time": round(p.wall_time, 2), "success": p.success}
                       for p in res.curve],
         }

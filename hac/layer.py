@@ -93,7 +93,16 @@ class HACLayer(nn.Module):
         return self.actor(s, g)
 
     def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
-        """``(B,)`` Q value (ensemble ``mean`` or ``min``; ``None`` keeps ``(n, B)``)."""
+        """``(B,)`` Q value (ensemble ``mean`` or ``min``; ``None`` keeps ``(n, B)``). A distributional
+        critic also gives ``"q<level>"`` (e.g. ``"q0.9"``): minus the ``level``-quantile of the actions
+        still to go, the ensemble's most pessimistic (a planner's cautious distance)."""
+        if isinstance(reduce, str) and reduce.startswith("q"):
+            if not isinstance(self.critic, CategoricalCritic):
+                raise ValueError(f"a quantile distance ({reduce!r}) needs a distributional critic (agent.critic=distributional)")
+            level = float(reduce[1:])
+            if not 0 < level < 1:
+                raise ValueError(f"the quantile level must be in (0, 1), got {reduce!r}")
+            return self.critic.quantile(s, g, a, level).min(0).values
         q = self.critic(s, g, a)
         if reduce is None:
             return q

@@ -14,7 +14,8 @@ from planners.base import PlanStats
 class LearnedDistance:
     """Layer i's distance in its own actions, from the agent's policies and critics.
 
-    ``reduce``: how a critic ensemble is combined (``min``: pessimistic, the largest distance).
+    ``reduce``: how a critic ensemble is combined (``min``: pessimistic, the largest distance; with a
+    distributional critic ``"q0.9"``: the 0.9-quantile of the actions to go, see ``HACLayer.Q``).
     """
 
     def __init__(self, agent, reduce: str = "min", chunk: int = 65_536):

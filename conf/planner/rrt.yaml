@@ -16,7 +16,7 @@ execute_layer: null     # the layer that executes the waypoints (with the layers
 waypoint_steps: null    # primitive steps per waypoint unless execute.waypoint_steps is set; null: H ** (layer + 1)
 smooth_threshold: null  # the shortcut's check -Q < this; null: smooth_layer's threshold (H - 0.5 for the top layer)
 rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
-ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean
+ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean; q0.9 (agent.critic=distributional): the 0.9-quantile of the actions to go
 tie_tol: 1.0e-4         # null: Algorithm 3's plain loop (the oldest of the nearest); nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; see README)
 support_radius: null    # ours: a tree node must lie within this (G's units) of where layer support_layer's replay buffer
                         # has been (the agent's own experience, no map); null: no such test
