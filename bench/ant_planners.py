@@ -85,6 +85,10 @@ SETTINGS = {
                       "execute.fallback=true", "execute.handbacks=3", "budget.max_time=0.1"],
     "rrt_l1_t15_hb": ["planner=rrt_l1", "planner.smooth_threshold=1.5", "execute.replan=true", "execute.max_replans=0",
                       "execute.fallback=true", "execute.handbacks=3", "budget.max_time=0.1"],
+    # the same, each waypoint but the goal moved onto the nearest buffer state (where the ant has stood)
+    "rrt_l1_t15_snap_hb": ["planner=rrt_l1", "planner.smooth_threshold=1.5", "planner.snap_to_support=true",
+                           "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "execute.handbacks=3",
+                           "budget.max_time=0.1"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

@@ -26,8 +26,8 @@ from omegaconf import OmegaConf  # noqa: E402
 from analysis.qmap_probe import QMapProbe, default_qmap_goal  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
-from hac.factory import agent_from_checkpoint, build_checked  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
+from hac.factory import agent_from_checkpoint, build_checked  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 

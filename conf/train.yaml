@@ -15,15 +15,16 @@ device: cpu          # or cuda
 num_threads: 1       # torch threads: small MLPs run fastest on one
 
 train:
-  total_steps: 400_000       # env steps (64 envs reach 90% on FourRooms at 250k-300k, ~2-2.5 min)
-  num_envs: 64               # parallel envs in the batched env (more envs: more upper-layer data per update)
+  total_steps: 200_000       # env steps (FourRooms reaches 90% test success at 52k-72k, 34-51 s on 2 cores)
+  num_envs: 8                # parallel envs in the batched env (FourRooms: 8 with 100 updates reached 90% in 56k-88k env steps;
+                             # 64 with 300 took 328k-376k: fewer envs means more updates per env step)
   collector: async           # async: a worker process collects while this one updates (faster on 2+ cores); sync: in this process, bit-reproducible
   collector_workers: 1       # async: worker processes, each with num_envs / N of the envs (helps when the physics, not the updates, limits)
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
-  updates_per_batch: 300     # gradient steps per layer after each batch (or a list, one per layer)
+  updates_per_batch: 100     # gradient steps per layer after each batch (or a list, one per layer): 0.1 per env step here
   stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes
-  eval_every: 8_000          # env steps between test runs
+  eval_every: 4_000          # env steps between test runs
   evaluator: async           # async: test runs in another process while training goes on; inline: here, between batches (with sync: bit-reproducible)
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
   eval_seed: 12345

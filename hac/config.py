@@ -106,6 +106,20 @@ def _check_env(e: DictConfig) -> None:
 
 
 
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_reduce(v) -> bool:
+    """``mean``, ``min`` or ``q<level>`` with level in (0, 1) (``HACLayer.Q``)."""
+    if v in ("mean", "min"):
+        return True
+    try:
+        return isinstance(v, str) and v.startswith("q") and 0 < float(v[1:]) < 1
+    except ValueError:
+        return False
+
+
 def _check_agent_and_training(cfg: DictConfig) -> None:
     a = cfg.agent
     _require(a.get("kind", "hac") == "hac", f"agent={a.get('kind')} is not trained: it is for evaluate.py (train agent=hac or agent=td3)")
@@ -127,8 +141,14 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     _require(critic in CRITICS, f"agent.critic must be one of {CRITICS}, got {critic!r}")
     _require(critic != "distributional" or a.actor_objective == "q",
              "agent.critic=distributional has no sigmoid logit to descend: set agent.actor_objective=q")
-    _require(float(a.get("alpha_init", 0.1)) > 0, f"agent.alpha_init must be > 0, got {a.get('alpha_init')!r}")
-    _require(a.get("lr_alpha") is None or a.lr_alpha > 0, f"agent.lr_alpha must be null or > 0, got {a.get('lr_alpha')!r}")
+    ai, la, te = a.get("alpha_init", 0.1), a.get("lr_alpha"), a.get("target_entropy")
+    _require(_is_number(ai) and ai > 0, f"agent.alpha_init must be a number > 0, got {ai!r}")
+    _require(la is None or (_is_number(la) and la > 0), f"agent.lr_alpha must be null or a number > 0, got {la!r}")
+    _require(te is None or _is_number(te), f"agent.target_entropy must be null (-2 dim of the action) or a number, got {te!r}")
+    _require(a.algo != "sac" or a.actor_objective == "q",
+             "agent.algo=sac weighs its entropy against Q: set agent.actor_objective=q (or use agent=sac)")
+    _require(a.algo != "sac" or a.target_tau is not None,
+             "agent.algo=sac bootstraps from target critics: set agent.target_tau (e.g. 0.005; agent=sac has it)")
     _require(isinstance(a.relative_subgoals, bool), f"agent.relative_subgoals must be true or false, got {a.relative_subgoals!r}")
     freqs = list(a.fourier_freqs)
     _require(all(isinstance(f, (int, float)) and f > 0 for f in freqs),
@@ -195,6 +215,11 @@ def validate_evaluation(cfg: DictConfig) -> None:
     _require(_is_int(x.max_replans) and x.max_replans >= 0, f"execute.max_replans must be an integer >= 0, got {x.max_replans!r}")
     hb = x.get("handbacks", 0)
     _require(_is_int(hb) and hb >= 0, f"execute.handbacks must be an integer >= 0, got {hb!r}")
+    _require(hb == 0 or x.get("fallback", False) is True,
+             f"execute.handbacks={hb} hands back episodes the fallback took over: set execute.fallback=true too")
+    red = cfg.planner.get("ensemble_reduce")
+    _require(red is None or _is_reduce(red),
+             f"planner.ensemble_reduce must be mean, min or q<level> with level in (0, 1) (e.g. q0.9), got {red!r}")
     for name in ("replan", "fallback", "reset_on_waypoint"):
         v = x.get(name, False)
         _require(isinstance(v, bool), f"execute.{name} must be true or false, got {v!r}")

@@ -72,7 +72,8 @@ class HACLayer(nn.Module):
             self.log_alpha = nn.Parameter(torch.full((1,), math.log(alpha_init)))
         self.target_tau = target_tau
         if target_tau is not None:
-            self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
+            if not sac:  # SAC bootstraps from the online actor's samples: no target actor
+                self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
             self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.to(device)
         # one optimiser, one step for both networks (fused: one kernel for all parameters)
@@ -103,19 +104,21 @@ class HACLayer(nn.Module):
             if not 0 < level < 1:
                 raise ValueError(f"the quantile level must be in (0, 1), got {reduce!r}")
             return self.critic.quantile(s, g, a, level).min(0).values
+        if reduce not in (None, "mean", "min"):
+            raise ValueError(f"the critic ensemble's reduce must be mean, min or q<level> (e.g. q0.9), got {reduce!r}")
         q = self.critic(s, g, a)
         if reduce is None:
             return q
         return q.min(0).values if reduce == "min" else q.mean(0)
 
-    def forward(self, batch, noise: torch.Tensor | None, actor_step: bool) -> dict[str, torch.Tensor]:
+    def forward(self, batch, noise: dict[str, torch.Tensor] | None, actor_step: bool) -> dict[str, torch.Tensor]:
         """This layer's losses on ``batch`` (a TensorDict or a dict of its tensors): the critic's TD
-        loss, its ``q`` (n, B) and target ``y`` (B,), and on an ``actor_step`` the actor's loss. ``noise``: TD3's
-        target-noise draws (``hac.loss.target_noise_shape``). ``update`` calls it as it is;
+        loss, its ``q`` (n, B) and target ``y`` (B,), and on an ``actor_step`` the actor's loss. ``noise``: the loss's
+        standard normal draws (``draw_noise``, shapes from ``hac.loss.noise_shapes``). ``update`` calls it as it is;
         ``hac.stacked`` calls it for all layers at once (with their parameters joined in place of
         this layer's: every output gains a leading layer dimension)."""
         sac = self.loss_cfg.algo == "sac"
-        t_actor = self.target_actor if self.target_tau is not None and not sac else self.actor  # SAC: no target actor
+        t_actor = getattr(self, "target_actor", self.actor)  # SAC, or no target networks: the online actor
         t_critic = self.target_critic if self.target_tau is not None else self.critic
         log_alpha = self.log_alpha if sac else None
         c_loss, q, y = critic_loss(self.critic, t_critic, t_actor, batch, self.loss_cfg, self.H, noise, log_alpha)
@@ -159,8 +162,13 @@ class HACLayer(nn.Module):
 
     @torch.no_grad()
     def _polyak(self) -> None:
-        for net, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
+        for net, target in self.target_pairs():
             torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), self.target_tau)
+
+    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        """``(network, its Polyak-averaged target)`` for each target this layer keeps."""
+        return [(getattr(self, name), getattr(self, f"target_{name}")) for name in ("actor", "critic")
+                if hasattr(self, f"target_{name}")]
 
     def sample_batches(self, n: int) -> TensorDict:
         """``n`` training batches at once, ``(n, batch_size)``: one draw from the buffer instead of

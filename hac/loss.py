@@ -32,7 +32,9 @@ class LossConfig(NamedTuple):
     # is flat, and a top-layer actor stuck at a corner of the subgoal bounds never leaves it.
     actor_objective: str = "logit"
     critic: str = "sigmoid"  # "sigmoid" | "distributional"
-    target_entropy: float | None = None  # SAC: the entropy the temperature aims at; None: -dim(action)
+    # SAC: the entropy the temperature aims at; None: -2 dim(action) (FourRooms: 90% on 5 of 5 seeds at 72k-100k
+    # env steps, where SAC's usual -dim(action) got to 0.68-0.88 by 150k, 2 seeds)
+    target_entropy: float | None = None
 
 
 def validate(cfg: LossConfig) -> None:
@@ -45,6 +47,8 @@ def validate(cfg: LossConfig) -> None:
         raise ValueError(f"agent.actor_objective must be 'q' or 'logit', got {cfg.actor_objective!r}")
     if cfg.critic == "distributional" and cfg.actor_objective == "logit":
         raise ValueError("agent.critic=distributional has no sigmoid logit to descend: set agent.actor_objective=q")
+    if cfg.algo == "sac" and cfg.actor_objective == "logit":  # the entropy is in Q's units, not the logit's
+        raise ValueError("agent.algo=sac weighs its entropy against Q: set agent.actor_objective=q (or use agent=sac)")
 
 
 def bellman_target(reward: torch.Tensor, done: torch.Tensor, next_q: torch.Tensor, gamma: float, H: int) -> torch.Tensor:
@@ -70,11 +74,6 @@ def noise_shapes(batch, action_dim: int, algo: str) -> dict[str, tuple[int, ...]
     batch's actions."""
     shape = (*batch[keys.T_NEXT_STATE].shape[:-1], action_dim)
     return {"ddpg": {}, "td3": {"target": shape}, "sac": {"target": shape, "actor": shape}}[algo]
-
-
-def target_noise_shape(batch, action_dim: int) -> tuple[int, ...]:
-    """The shape of TD3's target-policy noise for ``batch``: that of the target action."""
-    return noise_shapes(batch, action_dim, "td3")["target"]
 
 
 def _log_alpha(log_alpha: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -163,7 +162,7 @@ def actor_loss(actor, critic, batch, cfg: LossConfig, noise: dict | None = None,
     if cfg.actor_reg > 0:
         loss = loss + cfg.actor_reg * (pre**2).mean((-2, -1))
     if cfg.algo == "sac":
-        target = -float(actor.action_box.dim) if cfg.target_entropy is None else float(cfg.target_entropy)
+        target = -2.0 * actor.action_box.dim if cfg.target_entropy is None else float(cfg.target_entropy)
         la = _log_alpha(log_alpha, logp)
         loss = loss + (la.detach().exp() * logp).mean(-1)
         loss = loss - (la * (logp.detach() + target)).mean(-1)

@@ -75,7 +75,7 @@ class HierarchicalPolicy(TensorDictModuleBase):
             return greedy, no_test
         box, ex, B = layer.action_box, self.exploration, s.shape[0]
         eps = torch.randn(greedy.shape, generator=self.generator, device=s.device)
-        if layer.actor.gaussian:
+        if getattr(getattr(layer, "actor", None), "gaussian", False):  # a SAC layer (scripted ones have none)
             noisy = layer.actor.sample(s, g, eps)[0]
         else:
             noisy = torch.maximum(torch.minimum(greedy + eps * ex.noise * box.half_range, box.high), box.low)

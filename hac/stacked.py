@@ -98,7 +98,7 @@ class StackedUpdate:
         self.online, self.targets = [], []
         if self.template.target_tau is not None:
             for la in self.layers:
-                for net, target in ((la.actor, la.target_actor), (la.critic, la.target_critic)):
+                for net, target in la.target_pairs():
                     self.online += list(net.parameters())
                     self.targets += list(target.parameters())
         self._swap = _Swap(self.template, self.names + list(self.buffers))

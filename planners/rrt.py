@@ -59,7 +59,8 @@ class HACRRT(Planner):
                  smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
-                 support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000):
+                 support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
+                 snap_to_support: bool = False):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -91,6 +92,9 @@ class HACRRT(Planner):
         if support_points < 1:
             raise ValueError(f"support_points must be >= 1, got {support_points}")
         self.support_radius, self.support_layer, self.support_points = support_radius, support_layer, support_points
+        if snap_to_support and support_radius is None:
+            raise ValueError("snap_to_support moves waypoints onto the buffer's states: set support_radius too")
+        self.snap_to_support = snap_to_support
         self._support: torch.Tensor | None = None
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.last_query: RRTQuery | None = None
@@ -178,6 +182,9 @@ class HACRRT(Planner):
             status = Status.APPROXIMATE if end > 0 else Status.FAILED
         path = q.tree.path_to(end)
         points = torch.cat([q.tree.nodes[path], goal.unsqueeze(0)])  # root .. end, then the goal
+        if self.snap_to_support and len(points) > 2:  # each waypoint but the goal onto the nearest place the agent has been
+            inner = points[1:-1]
+            points = torch.cat([points[:1], self._support[torch.cdist(inner, self._support).argmin(-1)], points[-1:]])
         layer = 0
         if self.smooth:
             points = self._shortcut(points)

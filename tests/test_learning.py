@@ -50,7 +50,9 @@ def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path, agent):
     assert res.best_success >= before + 0.3, (before, res.curve)
     assert res.best_success >= 0.6, res.curve
     corr_after = _qmap_corr(cfg, res.last_checkpoint)  # the Q-maps learned the maze (layer 0 at least)
-    assert corr_after[0] >= corr_before[0] + 0.2 and corr_after[0] >= 0.6, (corr_before, corr_after)
+    # (an untrained critic can correlate by chance: 0.83 for the distributional one at seed 0; then it must end near 1)
+    gained = corr_after[0] >= corr_before[0] + 0.2 or corr_after[0] >= 0.95
+    assert gained and corr_after[0] >= 0.6, (corr_before, corr_after)
 
 
 @pytest.mark.slow

@@ -205,3 +205,5 @@ def test_a_distributional_layer_gives_planners_a_pessimistic_quantile_distance()
     plain = HACLayer(0, sp.state, sp.goal, sp.action, H, LossConfig())
     with pytest.raises(ValueError, match="agent.critic=distributional"):
         plain.Q(s, s, s, reduce="q0.9")
+    with pytest.raises(ValueError, match="mean, min or q<level>"):
+        plain.Q(s, s, s, reduce="median")

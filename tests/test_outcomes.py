@@ -74,6 +74,8 @@ def test_summary_counts_outcome_rates():
     assert s["handed_over_rate"] == 0.0  # no hand-over recorded
     ex.handed_over = torch.tensor([False, True, True, False])
     assert summarize(ex, torch.ones(4), [0, 10])["handed_over_rate"] == 0.5
+    ex.handbacks = torch.tensor([0, 2, 1, 0])
+    assert summarize(ex, torch.ones(4), [0, 10])["handbacks_mean"] == 0.75
 
 
 def test_a_stuck_agent_is_replanned_from_where_it_stands():
@@ -186,24 +188,36 @@ def test_waypoints_restart_the_hierarchy_only_when_told(monkeypatch):
     assert counts == {True: 3, False: 1}  # the start, then each of the two waypoints passed
 
 
-def test_a_handed_over_episode_stuck_again_is_handed_back_to_the_planner():
+def test_a_handed_over_episode_stuck_again_is_handed_back_to_the_planner(monkeypatch):
     """The goal lies straight across the wall (column 5) from the start. The first plan walks
     straight at it and sticks; the whole hierarchy, handed the episode, walks straight at it too and
     sticks again. With ``handbacks`` the planner then plans afresh from there, through the door, and
-    the goal is reached; without, the episode ends stuck."""
+    the goal is reached; without, the episode ends stuck. A planner that only ever goes straight is
+    handed the episode back once (the cap), sticks, and hands it over again."""
     env = PointMazeEnv(num_envs=1, seed=0)
     agent = plane_agent(2, 5, env)
 
     class Straight(PLANNERS["vanilla"]):
         calls = 0
+        door = True
 
         def solve(self, start, goal, *, budget, rng):
             plan = super().solve(start, goal, budget=budget, rng=rng)
             Straight.calls += 1
-            if Straight.calls > 1:  # from where it is stuck: down to the door, through it, up to the goal
+            if Straight.calls > 1 and Straight.door:  # from where it is stuck: down to the door, through it, up to the goal
                 plan.waypoints = torch.cat([torch.tensor([[2.5, 4.5], [2.5, 5.5]]), plan.waypoints])
             plan.layer = 0
             return plan
+
+    whole_starts = []  # is_init as the whole hierarchy (2 layers; the plan's is 1) sees it
+    forward = HierarchicalPolicy.forward
+
+    def counting(self, td):
+        if self.agent.k == 2:
+            whole_starts.append(int(td.get("is_init").sum()))
+        return forward(self, td)
+
+    monkeypatch.setattr(HierarchicalPolicy, "forward", counting)
 
     s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[1.5, 8.5]])
     tenv = with_policy_state(env, HierarchicalPolicy(agent))
@@ -220,6 +234,13 @@ def test_a_handed_over_episode_stuck_again_is_handed_back_to_the_planner():
             assert 16 < int(ex.steps[0]) < 16 + 30  # stuck twice (8 actions each), then around through the door
         else:
             assert ex.outcome == ["stuck"]
+    Straight.calls, Straight.door = 0, False
+    whole_starts.clear()
+    ex = execute(Straight().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                 max_steps=100, waypoint_steps=1000, replan=True, max_replans=0, stuck_window=8, stuck_radius=0.3,
+                 fallback=True, handbacks=1)
+    assert ex.outcome == ["stuck"] and int(ex.handbacks[0]) == 1 and Straight.calls == 2
+    assert sum(whole_starts) == 2  # handed over, back, and over again (then no hand-back is left)
     with pytest.raises(ValueError, match="handbacks must be >= 0"):
         execute(Straight().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
                 max_steps=10, handbacks=-1)

@@ -122,6 +122,13 @@ def test_nodes_stay_where_the_buffer_has_been_with_support_radius():
     nodes = rrt.planner_data().nodes
     assert len(nodes) > 20 and bool((nodes[:, 1] <= 6.5).all())
     assert plan.status is Status.APPROXIMATE
+    snap = _rrt(agent, goal_bias=0.3, random_goal_prob=0.3, support_radius=0.5, snap_to_support=True)
+    plan = snap.solve(torch.tensor([1.5, 1.5]), torch.tensor([1.5, 9.5]), budget=Budget(max_time=None, max_iterations=300),
+                      rng=torch.Generator().manual_seed(0))
+    inner = plan.waypoints[:-1]  # every waypoint but the goal is one of the buffer's states
+    assert len(inner) >= 1 and bool((inner.unsqueeze(1) == pos).all(-1).any(-1).all())
+    with pytest.raises(ValueError, match="set support_radius too"):
+        _rrt(agent, snap_to_support=True)
     agent.layers[0].buffer = None
     with pytest.raises(ValueError, match="support_radius needs layer 0's replay buffer"):
         _rrt(agent, support_radius=0.5)

@@ -42,7 +42,7 @@ def _batches(k, n=32, seed=1):
 @pytest.mark.parametrize("objective, n_critics, tau, relative, algo, critic", [
     ("logit", 1, 0.005, True, "ddpg", "sigmoid"), ("q", 2, None, True, "ddpg", "sigmoid"),
     ("logit", 2, 0.005, False, "ddpg", "sigmoid"), ("logit", 2, 0.005, True, "td3", "sigmoid"),
-    ("q", 2, 0.005, True, "sac", "sigmoid"), ("logit", 2, 0.005, False, "sac", "sigmoid"),
+    ("q", 2, 0.005, True, "sac", "sigmoid"), ("q", 1, 0.005, False, "sac", "sigmoid"),
     ("q", 2, 0.005, True, "td3", "distributional"), ("q", 1, None, True, "ddpg", "distributional"),
     ("q", 2, 0.005, True, "sac", "distributional")])
 def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, relative, algo, critic):
@@ -68,7 +68,7 @@ def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, rela
     for (name, p), q in zip(a.named_parameters(), b.parameters()):
         assert torch.allclose(p, q, atol=1e-5), name
     for la in b.layers:  # Polyak averaging left the targets plain constants (no autograd history)
-        for t in (*la.target_actor.parameters(), *la.target_critic.parameters()) if tau else ():
+        for t in (p for _, target in la.target_pairs() for p in target.parameters()):
             assert not t.requires_grad and t.grad_fn is None
 
 

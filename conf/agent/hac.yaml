@@ -4,7 +4,7 @@ kind: hac            # trained (a checkpoint); agent=oracle: the exact analytic 
 H: 5                 # actions per layer window
 algo: ddpg           # ddpg | td3 | sac (agent=td3, agent=sac: their usual companions)
 critic: sigmoid      # sigmoid: Q = -H sigmoid(z); distributional: a categorical over the 0..H actions to go (needs actor_objective=q)
-n_critics: 1         # critic ensemble size
+n_critics: 2         # critic ensemble size (mean of 2: FourRooms 90% at 52k-72k env steps, against 56k-88k with 1)
 hidden: 64
 depth: 3
 fourier_freqs: []    # e.g. [1, 2, 4]: add sin/cos(pi f x) of the normalised inputs (hurt on FourRooms)
@@ -13,7 +13,7 @@ lr_critic: 3.0e-3
 gamma: 0.98
 target_tau: 0.005    # Polyak-averaged target networks; null: none (original HAC)
 policy_delay: 1
-batch_size: 64
+batch_size: 128      # FourRooms, 16 envs x 300 updates: 90% test success at 52k-76k env steps with 128, 88k-108k with 64
 buffer_size: 1_000_000
 actor_reg: 0.05      # squared pre-tanh penalty on the actor (keeps it off tanh saturation)
 relative_inputs: false    # also feed each layer the goal's (x, y) relative to the state's (translation-invariant skills)

@@ -5,6 +5,7 @@ defaults:
 
 agent:
   H: 7                      # 3 layers: up to 343 steps, enough to cross the maze
+  batch_size: 64            # what this maze was trained with (the point maze default is now 128)
 train:
   num_envs: 8
   updates_per_batch: 1000   # batches are 8 x 343 steps

@@ -22,3 +22,4 @@ support_radius: null    # ours: a tree node must lie within this (G's units) of 
                         # has been (the agent's own experience, no map); null: no such test
 support_layer: 0
 support_points: 20_000  # buffer states kept for the test (evenly strided)
+snap_to_support: false  # ours: each waypoint but the goal moved onto the nearest of those buffer states (needs support_radius)

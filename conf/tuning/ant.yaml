@@ -7,6 +7,7 @@ agent:
   lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
   lr_critic: 1.0e-3
   batch_size: 256
+  n_critics: 1              # what the ant checkpoints were trained with (the point maze's default is 2)
 train:
   total_steps: 4_000_000    # four rooms first reached 80% test success at ~3.0M env steps (63 min on 2 cores)
   num_envs: 16
