@@ -176,18 +176,26 @@ def test_sac_acts_with_its_mean_at_test_time_and_samples_while_exploring():
 
 
 @pytest.mark.parametrize("algo, critic", [("sac", "sigmoid"), ("ddpg", "distributional"), ("sac", "distributional")])
-def test_new_layers_learn_a_terminal_reward(algo, critic):
+def test_new_layers_learn_a_terminal_reward_and_bootstrap_a_self_loop(algo, critic):
+    """Terminal transitions with reward -1 (Q -> -1) and, toward a far goal, non-terminal self-loops
+    with reward -1, whose fixed point -1 / (1 - gamma) = -50 the clip holds at -H (Q -> -5)."""
     sp = _spaces()
     layer = HACLayer(0, sp.state, sp.goal, sp.action, H, LossConfig(algo=algo, critic=critic, actor_objective="q"),
-                     n_critics=2, target_tau=0.005, batch_size=64, buffer_size=1000, lr_critic=3e-3)
+                     n_critics=2, target_tau=0.05, batch_size=128, buffer_size=1000, lr_critic=3e-3)
     n = 256
-    s = torch.rand(n, 2) * 11
-    layer.add(TensorDict({keys.T_STATE: s, keys.T_GOAL: s, keys.T_ACTION: torch.zeros(n, 2), keys.T_REWARD: -torch.ones(n),
-                          keys.T_NEXT_STATE: s, keys.T_DONE: torch.ones(n, dtype=torch.bool)}, batch_size=[n]))
-    for _ in range(200):
+    s = torch.rand(n, 2) * 5
+    far = s + 6.0
+    done = torch.arange(2 * n) < n
+    layer.add(TensorDict({keys.T_STATE: torch.cat([s, s]), keys.T_GOAL: torch.cat([s, far]), keys.T_ACTION: torch.zeros(2 * n, 2),
+                          keys.T_REWARD: -torch.ones(2 * n), keys.T_NEXT_STATE: torch.cat([s, s]), keys.T_DONE: done},
+                         batch_size=[2 * n]))
+    for _ in range(400):
         layer.update()
-    q = layer.Q(s, s, torch.zeros(n, 2))
-    assert float(q.mean()) < -0.8 and bool((q >= -H).all() and (q <= 0).all())
+    with torch.no_grad():
+        q_end, q_loop = layer.Q(s, s, torch.zeros(n, 2)), layer.Q(s, far, torch.zeros(n, 2))
+    assert -1.3 < float(q_end.mean()) < -0.7, float(q_end.mean())
+    assert float(q_loop.mean()) < -3.5, float(q_loop.mean())  # bootstrapped toward the clip
+    assert bool((q_loop >= -H).all() and (q_end <= 0).all())
 
 
 def test_a_distributional_layer_gives_planners_a_pessimistic_quantile_distance():
