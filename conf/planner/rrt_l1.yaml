@@ -1,8 +1,9 @@
 # HAC-RRT walked by layers 0-1 (ours, for the ant): rrt_top's tree with its nodes kept within 0.25 m of
 # where layer 0's buffer has been (no waypoint pressed against a wall), shortcut to hops layer 1 deems
 # within 2 of its actions (the best of a sweep on other pairs); with the hand-over to the whole hierarchy
-# at the first stuck it beat vanilla by 5 and 10 points on two ant checkpoints (README):
-#   python evaluate.py planner=rrt_l1 execute.replan=true execute.max_replans=0 execute.fallback=true budget.max_time=0.1 checkpoint=<ant best.pt>
+# at the first stuck it beat vanilla by 5 and 10 points on two ant checkpoints in one sitting, by 1 and 6
+# in another (its budget is wall time); with 3 hand-backs and smooth_threshold=1.5, by 3 and 14 (README):
+#   python evaluate.py planner=rrt_l1 execute.replan=true execute.max_replans=0 execute.fallback=true execute.handbacks=3 budget.max_time=0.1 checkpoint=<ant best.pt>
 defaults:
   - rrt_top
   - _self_
