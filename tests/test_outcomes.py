@@ -111,6 +111,21 @@ def test_a_stuck_agent_is_replanned_from_where_it_stands():
             assert Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
 
 
+def _count_whole_hierarchy_starts(monkeypatch) -> list[int]:
+    """A list that collects, at every step of a 2-layer hierarchy's policy (the whole one; a plan
+    walked by layer 0 runs a 1-layer one), how many episodes it (re)starts (``is_init``)."""
+    starts: list[int] = []
+    forward = HierarchicalPolicy.forward
+
+    def counting(self, td):
+        if self.agent.k == 2:
+            starts.append(int(td.get("is_init").sum()))
+        return forward(self, td)
+
+    monkeypatch.setattr(HierarchicalPolicy, "forward", counting)
+    return starts
+
+
 def test_a_stuck_episode_with_no_replan_left_is_handed_to_the_whole_hierarchy(monkeypatch):
     """Every plan's waypoint lies across the wall, walked by layer 0: it gets stuck there each time.
     With ``fallback`` the whole 2-layer hierarchy takes over toward the goal once the re-plans are
@@ -128,15 +143,7 @@ def test_a_stuck_episode_with_no_replan_left_is_handed_to_the_whole_hierarchy(mo
             plan.layer = 0
             return plan
 
-    whole_starts = []  # is_init as the whole hierarchy (2 layers; the plan's is 1) sees it
-    forward = HierarchicalPolicy.forward
-
-    def counting(self, td):
-        if self.agent.k == 2:
-            whole_starts.append(int(td.get("is_init").sum()))
-        return forward(self, td)
-
-    monkeypatch.setattr(HierarchicalPolicy, "forward", counting)
+    whole_starts = _count_whole_hierarchy_starts(monkeypatch)
     s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[3.5, 1.5]])
     tenv = with_policy_state(env, HierarchicalPolicy(agent))
     ctx = PlanningContext(agent, goal_valid=env.is_free)
@@ -209,15 +216,7 @@ def test_a_handed_over_episode_stuck_again_is_handed_back_to_the_planner(monkeyp
             plan.layer = 0
             return plan
 
-    whole_starts = []  # is_init as the whole hierarchy (2 layers; the plan's is 1) sees it
-    forward = HierarchicalPolicy.forward
-
-    def counting(self, td):
-        if self.agent.k == 2:
-            whole_starts.append(int(td.get("is_init").sum()))
-        return forward(self, td)
-
-    monkeypatch.setattr(HierarchicalPolicy, "forward", counting)
+    whole_starts = _count_whole_hierarchy_starts(monkeypatch)
 
     s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[1.5, 8.5]])
     tenv = with_policy_state(env, HierarchicalPolicy(agent))
