@@ -33,8 +33,15 @@ class EvalConfigError(ConfigError):
 def make_planner(p: DictConfig) -> Planner:
     if p.name not in PLANNERS:
         raise EvalConfigError(f"planner={p.name!r} is unknown: pick one of {sorted(PLANNERS)}")
-    kwargs = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in p.items() if k not in ("name", "label")}
+    kwargs = {k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in p.items()
+              if k not in ("name", "label", "replan")}  # replan: the executor's default (``replan_setting``)
     return PLANNERS[p.name](**kwargs)
+
+
+def replan_setting(cfg: DictConfig) -> bool:
+    """``execute.replan``, or where it is null the planner config's own default (``planner.replan``)."""
+    r = cfg.execute.replan
+    return bool(cfg.planner.get("replan", False)) if r is None else bool(r)
 
 
 def load_agent(cfg: DictConfig, out_dir: Path):
@@ -98,7 +105,7 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         setup_time = planner.prepare(rng)  # a roadmap's learning phase, reported apart from the queries
         x = cfg.execute
         ex = execute(planner, agent, with_policy_state(env, HierarchicalPolicy(agent)), starts, goals, budget=budget, rng=rng,
-                     max_steps=env.max_steps, waypoint_steps=x.waypoint_steps, replan=x.replan, max_replans=x.max_replans,
+                     max_steps=env.max_steps, waypoint_steps=x.waypoint_steps, replan=replan_setting(cfg), max_replans=x.max_replans,
                      stuck_window=x.stuck_window, stuck_radius=x.stuck_radius,
                      reset_on_waypoint=x.get("reset_on_waypoint", True), fallback=x.get("fallback", False),
                      handbacks=x.get("handbacks", 0), progress=cfg.progress,

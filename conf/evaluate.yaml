@@ -26,7 +26,8 @@ budget:
 execute:
   max_steps: null     # episode limit; null: H ** layers
   waypoint_steps: null  # primitive steps per waypoint; null: H ** (layer + 1)
-  replan: false       # re-plan from the current state when a waypoint is missed or the agent is stuck
+  replan: null        # re-plan from the current state when a waypoint is missed or the agent is stuck; null: the
+                      # planner config's own default (its `replan` key: true for planner=rrt, else false)
   max_replans: 3
   stuck_window: null  # stuck: this many actions within stuck_radius of one point (null: H ** 2)
   reset_on_waypoint: true   # each new waypoint restarts the executing layers; false: the layers below finish their subgoals

@@ -222,7 +222,10 @@ def validate_evaluation(cfg: DictConfig) -> None:
              f"planner.ensemble_reduce must be mean, min or q<level> with level in (0, 1) (e.g. q0.9), got {red!r}")
     for name in ("replan", "fallback", "reset_on_waypoint"):
         v = x.get(name, False)
-        _require(isinstance(v, bool), f"execute.{name} must be true or false, got {v!r}")
+        _require(isinstance(v, bool) or (name == "replan" and v is None),
+                 f"execute.{name} must be true or false{' (or null: the planner config decides)' if name == 'replan' else ''}, got {v!r}")
+    pr = cfg.planner.get("replan", False)
+    _require(isinstance(pr, bool), f"planner.replan (the executor's default for this planner) must be true or false, got {pr!r}")
     r = x.get("stuck_radius")
     _require(r is None or (isinstance(r, (int, float)) and r > 0), f"execute.stuck_radius must be null or > 0, got {r!r}")
     edges = list(cfg.buckets)

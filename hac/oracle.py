@@ -64,10 +64,8 @@ class OracleLayer(nn.Module):
         if self.index == 0:
             if self.motion is None:  # no gait to script: zero controls (Q_0 scores the ideal step)
                 return torch.zeros(*shape, self.action_box.dim, device=s.device)
-            w = self.geo.next_waypoint(sc, gc)
-            d = w - sc
-            n = d.norm(dim=-1, keepdim=True)
-            a = (d * torch.clamp(self.step / n.clamp(min=1e-12), max=1.0)).clamp(-1.0, 1.0)
+            # one full step along the path, around a corner rather than stopping at it
+            a = (self.geo.walk(sc, gc, self.step) - sc).clamp(-1.0, 1.0)
         else:
             a = self.geo.walk(sc, gc, self.reach)
             a = self.spaces.f_goal_to_subgoal(a)  # a subgoal in V (the identity on the point maze)

@@ -44,6 +44,13 @@ class LearnedDistance:
             out.append(-self.Q(i, sj, gj, self.pi(i, sj, gj)))
         return torch.cat(out) if out else torch.zeros(0, device=s.device)
 
+    @torch.no_grad()
+    def with_actions(self, i: int, s: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(N, dim S), (N, dim goal_i) -> (N,), (N, dim action_i)``: the distances and the actions
+        ``pi_i(s, g)`` they were scored with (a caller that then acts on one of them needs no second pass)."""
+        a = self.pi(i, s, g)
+        return -self.Q(i, s, g, a), a
+
     def to_many(self, i: int, states: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Distances from every state ``(M, dim S)`` to one goal ``(dim goal_i,)``: ``(M,)``."""
         return self(i, states, goal.expand(states.shape[0], -1))
@@ -64,7 +71,8 @@ class LearnedDistance:
             out.append(self(i, s, g).reshape(su.shape[0], N))
         return torch.cat(out) if out else torch.zeros(0, N, device=states.device)
 
-    def nearest(self, i: int, states: torch.Tensor, goal: torch.Tensor, tie_tol: float | None = 1e-4) -> tuple[int, torch.Tensor]:
+    def nearest(self, i: int, states: torch.Tensor, goal: torch.Tensor, tie_tol: float | None = 1e-4,
+                exclude: torch.Tensor | None = None) -> tuple[int, torch.Tensor]:
         """Paper Algorithm 3, batched: the index of the state nearest ``goal`` by layer i's
         distance, and all distances ``(M,)``.
 
@@ -72,8 +80,11 @@ class LearnedDistance:
         with ``tie_tol`` set, states within ``tie_tol`` of the best are told apart by the finer
         layers below (layer i-1's distance, then i-2's, ...), and remaining ties go to the lowest
         index. ``tie_tol=None`` is the plain loop of Algorithm 3 (lowest index among exact ties).
+        ``exclude (M,)`` bool: states never picked (their distance reads inf); at least one must be left.
         """
         d = self.to_many(i, states, goal)
+        if exclude is not None:
+            d = d.masked_fill(exclude, float("inf"))
         best = int(torch.argmin(d))
         if tie_tol is None:
             return best, d

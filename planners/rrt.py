@@ -46,9 +46,22 @@ class RRTQuery:
     rng: torch.Generator
     clock: BudgetClock
     tree: Tree
-    goal_dist: torch.Tensor  # cache: the top layer's distance from each node to the query goal
+    scores: dict = field(default_factory=dict)  # cache: (layer, goal) -> _Scores of the nodes so far
     found: int = -1  # the node that reached the goal
+    blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
+
+
+_CACHED_GOALS = 32  # (layer, goal) score tables kept per query, least recently used dropped
+
+
+@dataclass
+class _Scores:
+    """Layer i's distance from each of the first ``len(d)`` tree nodes to one goal, and its policy's
+    action (the proposal) from each: nodes only join the tree, so a node is scored once per goal."""
+
+    d: torch.Tensor
+    a: torch.Tensor
 
 
 class HACRRT(Planner):
@@ -60,7 +73,7 @@ class HACRRT(Planner):
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
                  support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
-                 snap_to_support: bool = False):
+                 snap_to_support: bool = False, connect: bool = False, block: bool = False):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -95,6 +108,7 @@ class HACRRT(Planner):
         if snap_to_support and support_radius is None:
             raise ValueError("snap_to_support moves waypoints onto the buffer's states: set support_radius too")
         self.snap_to_support = snap_to_support
+        self.connect, self.block = connect, block
         self._support: torch.Tensor | None = None
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.last_query: RRTQuery | None = None
@@ -160,7 +174,7 @@ class HACRRT(Planner):
         sp, dev = self.context.spaces, self.context.device
         tree = Tree(sp.goal.dim, sp.state.dim, dev)
         tree.add(sp.f_state_to_goal(start), start, -1, 0.0)
-        return RRTQuery(goal, rng, BudgetClock(budget), tree, torch.zeros(0, device=dev))
+        return RRTQuery(goal, rng, BudgetClock(budget), tree)
 
     # Algorithm 1 ----------------------------------------------------------------------------
     def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
@@ -199,31 +213,71 @@ class HACRRT(Planner):
         return q.found >= 0 or len(q.tree) >= self.max_nodes or q.clock.exhausted()
 
     # Algorithm 2 ----------------------------------------------------------------------------
-    def _expand(self, q: RRTQuery, i: int, g: torch.Tensor) -> None:
+    def _expand(self, q: RRTQuery, i: int, g: torch.Tensor) -> int:
+        """N steps of layer i toward ``g``; returns how many nodes joined the tree.
+
+        ``block`` (ours): a node whose attempt toward ``g`` added nothing is not picked again for
+        ``g`` (in this call; for the query goal at the top, for the whole query), so a rejected
+        proposal is not repeated: with a deterministic policy the same node and goal give the same
+        subgoal. When every node is blocked the blocks are lifted."""
         sp = self.context.spaces
+        blocked: set[int] = q.blocked if (self.block and i == self.context.agent.k - 1 and g is q.goal) else set()
+        added = 0
         for _ in range(self.n_steps):
             if self._stop(q):
-                return
+                break
             q.clock.tick()
             g_star = self._select_goal(q, i, g)
-            j, s = self._nearest(q, i, g_star)
-            v, frac, gap = self._propose(i, s, g_star)
-            retries = self.interp_retries if i == 1 else 0
-            for attempt in range(retries + 1):
-                if attempt:  # rejected: try half as far along the same line
-                    here = sp.f_state_to_subgoal(s)
-                    v, frac = here + (v - here) * 0.5, frac * 0.5
-                thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
-                d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
-                if d >= thr:  # the collision check
-                    if i == 1:
-                        q.rejected.append(sp.f_subgoal_to_goal(v))
-                    continue
-                if i > 1:
-                    self._expand(q, i - 1, v)
-                elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
-                    self._add(q, sp.f_subgoal_to_goal(v), j, d)
-                break
+            pursue = g_star is g
+            if len(blocked) >= len(q.tree):
+                blocked.clear()
+            j, s = self._nearest(q, i, g_star, blocked if (pursue and self.block) else None)
+            if self.block and i == 1 and pursue and bool(reached(sp.f_state_to_subgoal(s), g_star, sp.subgoal_threshold)):
+                break  # layer 1's goal is in the tree already: the steps left would add nothing
+            size = len(q.tree)
+            if i == 1 and self.connect and self._connect(q, j, s, g_star):
+                pass
+            else:
+                self._attempt(q, i, j, s, g_star)
+            grown = len(q.tree) - size
+            added += grown
+            if pursue and self.block and not grown:
+                blocked.add(j)
+        return added
+
+    def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor) -> None:
+        """Layer i's proposal from node j toward ``g_star`` (Algorithm 4), its collision check by
+        layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
+        sp = self.context.spaces
+        v, frac, gap = self._propose(i, s, g_star, self._scores(q, i, g_star).a[j])  # pi from the nearest-node pass
+        retries = self.interp_retries if i == 1 else 0
+        for attempt in range(retries + 1):
+            if attempt:  # rejected: try half as far along the same line
+                here = sp.f_state_to_subgoal(s)
+                v, frac = here + (v - here) * 0.5, frac * 0.5
+            thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
+            d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
+            if d >= thr:  # the collision check
+                if i == 1:
+                    q.rejected.append(sp.f_subgoal_to_goal(v))
+                continue
+            if i > 1:
+                self._expand(q, i - 1, v)
+            elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
+                self._add(q, sp.f_subgoal_to_goal(v), j, d)
+            return
+
+    def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor) -> bool:
+        """``connect`` (ours; the seed's code adds a target the layer below deems close): layer 1's
+        goal itself joins the tree as a child of node j when layer 0's check passes for it
+        (``-Q_0 < threshold_0``, unscaled). True if it joined."""
+        g0 = self.context.spaces.f_goal_to_subgoal(g_star) if self.context.agent.goal_in_g(1) else g_star
+        d = float(self._scores(q, 0, g0).d[j])
+        if d >= self.thresholds[0]:
+            return False
+        size = len(q.tree)
+        self._add(q, self.context.spaces.f_subgoal_to_goal(g_star), j, d)
+        return len(q.tree) > size
 
     def _select_goal(self, q: RRTQuery, i: int, g: torch.Tensor) -> torch.Tensor:
         """The top layer pursues the query goal with probability ``goal_bias``; a lower layer its
@@ -238,35 +292,55 @@ class HACRRT(Planner):
         return box.low + u * (box.high - box.low)
 
     # Algorithm 3 ----------------------------------------------------------------------------
-    def _top_distances(self, q: RRTQuery) -> torch.Tensor:
-        """Top layer's distance from every node to the query goal, computed once per node."""
-        n, have = len(q.tree), q.goal_dist.shape[0]
-        if have < n:
-            new = self.dist.to_many(self.context.agent.k - 1, q.tree.states[have:n], q.goal)
-            q.goal_dist = torch.cat([q.goal_dist, new])
-        return q.goal_dist
+    def _scores(self, q: RRTQuery, i: int, g: torch.Tensor) -> _Scores:
+        """Layer i's distances and proposals from every node to ``g``, new nodes scored in one batch."""
+        key = (i, tuple(g.tolist()))
+        sc = q.scores.pop(key, None)
+        n = len(q.tree)
+        if sc is None or len(sc.d) < n:
+            have = 0 if sc is None else len(sc.d)
+            states = q.tree.states[have:n]
+            d, a = self.dist.with_actions(i, states, g.expand(states.shape[0], -1))
+            sc = _Scores(d, a) if sc is None else _Scores(torch.cat([sc.d, d]), torch.cat([sc.a, a]))
+        q.scores[key] = sc  # most recently used last
+        if len(q.scores) > _CACHED_GOALS:
+            q.scores.pop(next(iter(q.scores)))
+        return sc
 
-    def _nearest(self, q: RRTQuery, i: int, g_star: torch.Tensor) -> tuple[int, torch.Tensor]:
-        if i == self.context.agent.k - 1 and g_star is q.goal:
-            d = self._top_distances(q)
-            if self.tie_tol is None:  # Algorithm 3's loop: the first (oldest) of the nearest
-                j = int(torch.argmin(d))
-            elif self.tie_tol > 1e-4:
-                j, _ = self.dist.nearest(i, q.tree.states, g_star, self.tie_tol)
-            else:
-                j = int(torch.nonzero(d <= d.min() + 1e-4).max())  # ties: the newest node, as in LearnedDistance.nearest
-        else:
-            j, _ = self.dist.nearest(i, q.tree.states, g_star, self.tie_tol)
+    def _nearest(self, q: RRTQuery, i: int, g_star: torch.Tensor, blocked: set[int] | None = None) -> tuple[int, torch.Tensor]:
+        """Algorithm 3 on cached scores (``_scores``). ``tie_tol``: nodes within it of the best are
+        told apart by the layers below (as ``LearnedDistance.nearest``); None: the first of the
+        nearest (Algorithm 3's loop). ``blocked`` nodes are never picked."""
+        d = self._scores(q, i, g_star).d
+        if blocked:
+            d = d.clone()
+            d[list(blocked)] = float("inf")
+        if self.tie_tol is None:
+            j = int(torch.argmin(d))
+            return j, q.tree.states[j]
+        tol = max(self.tie_tol, 1e-4)
+        cand = torch.nonzero(d <= d.min() + tol).reshape(-1)
+        g = g_star
+        top_plain = i == self.context.agent.k - 1 and g_star is q.goal and self.tie_tol <= 1e-4
+        for lower in () if top_plain else range(i - 1, -1, -1):  # (the query goal at the top, plain: the newest)
+            if len(cand) <= 1:
+                break
+            if self.context.agent.goal_in_g(lower + 1):
+                g = self.context.spaces.f_goal_to_subgoal(g)
+            dl = self._scores(q, lower, g).d[cand]
+            cand = cand[dl <= dl.min() + tol]
+        j = int(cand[-1])  # remaining ties: the newest node
         return j, q.tree.states[j]
 
     # Algorithm 4 ----------------------------------------------------------------------------
-    def _propose(self, i: int, s: torch.Tensor, g_star: torch.Tensor) -> tuple[torch.Tensor, float, float]:
+    def _propose(self, i: int, s: torch.Tensor, g_star: torch.Tensor, v: torch.Tensor | None = None) -> tuple[torch.Tensor, float, float]:
         """Layer i's subgoal from ``s`` toward ``g_star``; at layer 1 interpolated to at most
         ``interp_dist`` (in goal space) from ``f_{S->V}(s)``. Returns the subgoal, the fraction
         (1 above layer 1) that scales layer 0's threshold, and the full proposal's distance in G
         from the node (inf above layer 1)."""
         sp = self.context.spaces
-        v = self.dist.pi(i, s.unsqueeze(0), g_star.unsqueeze(0))[0]
+        if v is None:
+            v = self.dist.pi(i, s.unsqueeze(0), g_star.unsqueeze(0))[0]
         if i != 1:
             return v, 1.0, float("inf")
         here = sp.f_state_to_subgoal(s)

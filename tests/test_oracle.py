@@ -32,6 +32,23 @@ def test_layer0_policy_walks_the_geodesic_to_the_goal():
     assert bool((d0 > 12).all())  # really around walls: straight-line distance is 11.3
 
 
+def test_layer0_takes_a_full_step_around_a_corner():
+    """Wherever the path bends, one layer-0 action still covers most of a step (stopping at the
+    bend wasted up to 0.8 of it, and layer 1's subgoals then read as beyond layer 0's threshold)."""
+    env, agent = _oracle(H=5)
+    s = env.sample_free(3000, torch.Generator().manual_seed(0))
+    g = torch.tensor([[9.5, 9.5]]).expand(len(s), 2)
+    d = agent.paths(s, g)
+    far = d > 1.5
+    bends = (agent.paths.next_waypoint(s, g) - s).norm(dim=-1) < 0.6  # a corner less than a step ahead
+    assert int((far & bends).sum()) > 20
+    progress = d - agent.paths(move(env.walls, s, agent.pi(0, s, g), 10), g)
+    assert float(progress[far].min()) > 0.65
+    v = agent.pi(1, s[far & bends], g[: int((far & bends).sum())])
+    sb = s[far & bends]
+    assert bool((-agent.Q(0, sb, v, agent.pi(0, sb, v)) < agent.H - 0.5).all())
+
+
 def test_subgoal_lies_one_window_along_the_path_and_is_reachable():
     env, agent = _oracle(H=5)
     s, g = torch.tensor([[1.5, 1.5]]), torch.tensor([[9.5, 9.5]])

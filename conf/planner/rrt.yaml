@@ -1,10 +1,14 @@
-# HAC-RRT (paper Algorithms 1-4). Every value can be swept: python evaluate.py -m planner=rrt planner.interp_dist=0.5,1,2
+# HAC-RRT (paper Algorithms 1-4) with the best settings we measured (the paper's own: planner=rrt_paper; the
+# README's table says what each of ours changes). Every value can be swept:
+#   python evaluate.py -m planner=rrt planner.interp_dist=0.5,1,2
 name: rrt
+replan: true            # the executor's default with this planner (execute.replan, when null): re-plan from where the agent stands
 goal_bias: 0.5          # top layer: probability of pursuing the query goal (else a uniform random goal in G)
 random_goal_prob: 0.1   # layers below the top: probability of a uniform random goal instead of the given subgoal
 thresholds: null        # collision check -Q_i < threshold_i for layers 0..k-2 (a number or a list); null: H - 0.5
-interp_dist: 2.0        # layer 1's subgoal is moved to at most this far (in G's units: cells, metres on the ant) from
-                        # the tree node (point maze sweep: 2.0 beat 0.5 and 1.0); null: no cap
+interp_dist: null       # layer 1's subgoal is moved to at most this far (in G's units: cells, metres on the ant) from
+                        # the tree node; null: no cap (the straight line to a part of the way cuts wall corners: with
+                        # 2.0 the oracle's plans on a spiral maze were approximate 2 times in 3)
 interp_frac: null       # ... and to at most this part of the way (the seed's code: 0.333); null: no cap
 scale_threshold: true   # layer 0's threshold scaled by the interpolated fraction (ours; the seed's code: false)
 interp_retries: 0       # ours: on rejection retry at half the distance, this many times (0: the paper)
@@ -17,7 +21,11 @@ waypoint_steps: null    # primitive steps per waypoint unless execute.waypoint_s
 smooth_threshold: null  # the shortcut's check -Q < this; null: smooth_layer's threshold (H - 0.5 for the top layer)
 rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
 ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean; q0.9 (agent.critic=distributional): the 0.9-quantile of the actions to go
-tie_tol: 1.0e-4         # null: Algorithm 3's plain loop (the oldest of the nearest); nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; see README)
+tie_tol: 0.3            # null: Algorithm 3's plain loop (the oldest of the nearest); nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; 1e-4: the newest of exact ties)
+connect: true           # ours (the seed's code adds a target the layer below deems close): layer 1's goal joins the tree
+                        # directly when layer 0's check passes for it from the nearest node
+block: true             # ours: a node whose attempt toward a goal added nothing is not picked for that goal again (a
+                        # deterministic policy repeats the rejected proposal), and layer 1 stops once its goal is in the tree
 support_radius: null    # ours: a tree node must lie within this (G's units) of where layer support_layer's replay buffer
                         # has been (the agent's own experience, no map); null: no such test
 support_layer: 0

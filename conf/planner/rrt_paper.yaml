@@ -11,6 +11,9 @@ interp_dist: null       # no distance cap ...
 interp_frac: 0.333      # ... layer 1 steps a third of the way to its policy's proposal (delta / 3)
 scale_threshold: false  # the check uses the plain threshold
 tie_tol: null           # Algorithm 3's plain loop: the first node with the least -Q
+connect: false          # (ours, off: Algorithms 2-4 as written)
+block: false
+replan: false           # no re-planning (execute.replan null follows this)
 smooth: false
 waypoint_steps: 50      # layer 0 gets at most 50 actions a waypoint
 label: rrt_paper

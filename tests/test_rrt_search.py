@@ -1,0 +1,133 @@
+"""HAC-RRT's search on the exact oracle and on scripted agents: exact plans on held-out mazes with
+the shipped defaults (``conf/planner/rrt.yaml``), and the pieces that make them so (goal connection,
+blocked nodes, the per-goal score cache, the executor's re-planning default)."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from analysis.evaluate_run import make_planner, replan_setting
+from envs.point_maze import PointMazeEnv
+from hac.oracle import OracleAgent
+from planners.base import Budget, PlanningContext, Status
+from planners.distance import LearnedDistance
+from planners.rrt import HACRRT
+from tests.helpers import make_agent, plane_agent
+from tests.mazes import HELD_OUT
+
+CONF = str(Path(__file__).resolve().parents[1] / "conf")
+ENV = PointMazeEnv(num_envs=1, seed=0)
+
+
+def _planner_cfg(name: str, *overrides: str):
+    with initialize_config_dir(CONF, version_base="1.3"):
+        return compose("evaluate", overrides=[f"planner={name}", *overrides])
+
+
+def _world(maze: str):
+    env = PointMazeEnv(maze=HELD_OUT[maze], num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    pairs = env.sample_free(2 * 12, torch.Generator().manual_seed(5)).reshape(2, 12, 2)
+    return env, agent, pairs
+
+
+@pytest.mark.parametrize("maze", sorted(HELD_OUT))
+def test_the_default_rrt_plans_exactly_on_held_out_mazes(maze):
+    """planner=rrt as shipped, with the oracle: every one of 12 uniform pairs gets an exact plan
+    within 300 iterations, its waypoints in free space, each within layer 0's reach of the one before."""
+    env, agent, (starts, goals) = _world(maze)
+    planner = make_planner(_planner_cfg("rrt").planner).setup(PlanningContext(agent, goal_valid=env.is_free))
+    thr = agent.H - 0.5
+    for s, g in zip(starts, goals):
+        plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
+        assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist(), plan.stats)
+        pts = torch.cat([s[None], plan.waypoints])
+        assert bool(env.is_free(pts).all())
+        d = LearnedDistance(agent)(0, pts[:-1], pts[1:])
+        assert bool((d[:-1] < thr).all()), (maze, d)  # the last hop: a node within the goal's threshold
+
+
+def test_the_held_out_mazes_are_hard_for_the_paper_algorithm():
+    """Algorithms 2-4 as written (layer 1 moved 2 cells along the straight line, no goal connection,
+    no blocking) leave most spiral queries approximate in the same budget: the test above is not easy."""
+    env, agent, (starts, goals) = _world("spiral")
+    planner = HACRRT(interp_dist=2.0, tie_tol=0.3).setup(PlanningContext(agent, goal_valid=env.is_free))
+    exact = sum(planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0)).solved
+                for s, g in zip(starts[:6], goals[:6]))
+    assert exact <= 3
+
+
+def _two_nodes(rrt, goal, second=(1.5, 3.5)):
+    q = rrt.new_query(torch.tensor([1.5, 1.5]), goal, Budget(max_time=None, max_iterations=100), torch.Generator().manual_seed(0))
+    rrt._add(q, torch.tensor(second), 0, 1.0)
+    return q
+
+
+@pytest.mark.parametrize("block", [False, True])
+def test_a_blocked_node_is_not_tried_again_for_the_same_goal(block):
+    """Layer 0 turns down every proposal from node 1 (the nearest to the goal): without ``block`` all
+    N steps retry it; with it the next steps extend node 0 and what grows from it."""
+
+    def q0(s, g, a):
+        from_1 = (s - torch.tensor([2.5, 3.5])).norm(dim=-1) < 1e-3
+        return torch.where(from_1, torch.full(s.shape[:-1], -5.0), torch.full(s.shape[:-1], -1.0))
+
+    rrt = HACRRT(goal_bias=1.0, block=block, tie_tol=None, interp_dist=1.0, scale_threshold=False)
+    rrt.setup(PlanningContext(plane_agent(2, 5, ENV, q0=q0)))
+    goal = torch.tensor([1.5, 9.5])
+    q = _two_nodes(rrt, goal, (2.5, 3.5))
+    tried, attempt = [], rrt._attempt
+    rrt._attempt = lambda q, i, j, s, g: (tried.append(j), attempt(q, i, j, s, g))
+    added = rrt._expand(q, 1, goal)
+    if block:
+        assert tried[:2] == [1, 0] and tried.count(1) == 1 and added >= rrt.n_steps // 2
+    else:
+        assert tried == [1] * rrt.n_steps and added == 0
+
+
+def test_connect_adds_layer_1s_goal_when_layer_0_deems_it_close():
+    agent = plane_agent(2, 5, ENV)
+    goal = torch.tensor([1.5, 5.0])  # 1.5 away from node 1: layer 0's -Q = 2.5 < 4.5
+    for connect in (True, False):
+        rrt = HACRRT(goal_bias=1.0, connect=connect, interp_dist=0.5, tie_tol=0.3).setup(PlanningContext(agent))
+        q = _two_nodes(rrt, goal)
+        q.clock.budget = Budget(max_time=None, max_iterations=1)  # one step
+        rrt._expand(q, 1, goal)
+        new = q.tree.nodes[2]
+        if connect:
+            assert torch.allclose(new, goal) and int(q.tree.parent[2]) == 1
+        else:
+            assert torch.allclose(new, torch.tensor([1.5, 4.0]))  # 0.5 along the straight line
+
+
+@pytest.mark.parametrize("tie_tol", [None, 0.3])
+def test_the_score_cache_gives_the_nearest_node_of_a_fresh_pass_as_the_tree_grows(tie_tol):
+    torch.manual_seed(0)
+    agent = make_agent(3, 5)  # untrained networks
+    rrt = HACRRT(tie_tol=tie_tol).setup(PlanningContext(agent))
+    dist = LearnedDistance(agent)
+    goal = torch.tensor([9.5, 9.5])
+    q = rrt.new_query(torch.tensor([1.5, 1.5]), goal, Budget(max_time=None, max_iterations=10), torch.Generator())
+    points = ENV.sample_free(60, torch.Generator().manual_seed(2))
+    for n, p in enumerate(points):
+        rrt._add(q, p, 0, 1.0)
+        if n % 7 == 0:
+            for i, g in ((2, goal), (1, torch.tensor([3.0, 7.0]))):
+                j, _ = rrt._nearest(q, i, g)
+                want, d = dist.nearest(i, q.tree.states, g, tie_tol)
+                assert float(d[j]) <= float(d[want]) + (tie_tol or 0) + 1e-5 and (tie_tol is not None or j == want)
+                assert torch.allclose(rrt._scores(q, i, g).d, d, atol=1e-5)
+
+
+def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():
+    assert replan_setting(_planner_cfg("rrt")) is True
+    assert replan_setting(_planner_cfg("rrt", "execute.replan=false")) is False
+    assert replan_setting(_planner_cfg("rrt_paper")) is False
+    assert replan_setting(_planner_cfg("vanilla")) is False
+    assert replan_setting(_planner_cfg("vanilla", "execute.replan=true")) is True
+    paper = _planner_cfg("rrt_paper").planner
+    assert (paper.connect, paper.block, paper.tie_tol) == (False, False, None)
+    assert "replan" not in OmegaConf.to_container(paper) or make_planner(paper) is not None  # not a planner argument
