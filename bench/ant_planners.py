@@ -89,6 +89,15 @@ SETTINGS = {
     "rrt_l1_t15_snap_hb": ["planner=rrt_l1", "planner.smooth_threshold=1.5", "planner.snap_to_support=true",
                            "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "execute.handbacks=3",
                            "budget.max_time=0.1"],
+    # an iteration budget instead of wall time (the same plans in any sitting); 150 iterations took ~0.1 s here.
+    # Since planner.connect / planner.block (on in planner=rrt and what inherits it), and with both off: the search before
+    "rrt_l1_t15_hb_i150": ["planner=rrt_l1", "planner.smooth_threshold=1.5", "execute.replan=true", "execute.max_replans=0",
+                           "execute.fallback=true", "execute.handbacks=3", "budget.max_time=null", "budget.max_iterations=150"],
+    "rrt_l1_t2_hb_i150": ["planner=rrt_l1", "execute.replan=true", "execute.max_replans=0", "execute.fallback=true",
+                          "execute.handbacks=3", "budget.max_time=null", "budget.max_iterations=150"],
+    "rrt_l1_t15_hb_i150_noblock": ["planner=rrt_l1", "planner.smooth_threshold=1.5", "planner.connect=false", "planner.block=false",
+                                   "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "execute.handbacks=3",
+                                   "budget.max_time=null", "budget.max_iterations=150"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }

@@ -1,69 +1,197 @@
-"""Benchmark: planning time per planner, and batched nearest-node search against a per-node loop.
+"""Benchmark: solve time per planner on the exact oracle (several mazes) and a trained agent, with OMPL's
+RRT-Connect on the true map as the classical reference, in one run.
 
-    python bench/plan_speed.py [--checkpoint outputs/.../checkpoints/best.pt] [--pairs 20] [--out bench/results/plan_speed.json]
+    python bench/plan_speed.py [--checkpoint outputs/.../checkpoints/best.pt] [--pairs 30] [--out bench/results/plan_speed.json]
+    pip install ompl   # for the reference column (skipped, and said so, when it is missing)
 
-Planners run on the oracle agent (FourRooms resize 1, 3 layers, H=5) and, with --checkpoint, on that
-trained agent, over the same seeded cross-room pairs. The nearest-node part times Algorithm 3 over
-100, 1k and 10k tree nodes with the trained agent's top layer (or an untrained one of the same
-shape): one batched forward pass against one call per node, as the paper's loop does.
+Per planner (``conf/planner/<name>.yaml`` as shipped) and maze: median / p90 solve time, exact /
+approximate / failed counts, Q and pi evaluations and iterations per solve, and the share of the
+solve spent inside the agent's ``pi`` / ``Q`` (for the oracle: its geodesic computations). Mazes:
+the held-out test mazes (``tests/mazes.py``, uniform pairs) and FourRooms at resize 1 and 5
+(cross-room pairs). The PRM's roadmap is built once per maze (``prepare``), timed apart. OMPL's
+RRT-Connect solves the same queries in the same (continuous) space with the wall grid as its
+validity check. The nearest-node part times Algorithm 3 over 100 / 1k / 10k nodes: one batched pass
+against one call per node, as the paper's loop does. Single thread (``torch.set_num_threads(1)``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # tests.mazes: the held-out mazes
 
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 
+from analysis.evaluate_run import make_planner  # noqa: E402
 from envs.point_maze import PointMazeEnv  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
 from hac.factory import agent_from_checkpoint, make_agent  # noqa: E402
 from hac.oracle import OracleAgent  # noqa: E402
-from planners import PLANNERS  # noqa: E402
 from planners.base import Budget, PlanningContext  # noqa: E402
 from planners.comparison import cross_room_pairs  # noqa: E402
 from planners.distance import LearnedDistance  # noqa: E402
+from tests.mazes import HELD_OUT  # noqa: E402
 
-DEFAULTS = {"vanilla": {}, "rrt": {}, "rrt_smooth": {"smooth": True}, "rrt_tie0.3": {"tie_tol": 0.3}, "prm": {}}
+PLANNERS = ("rrt", "rrt_paper", "prm", "vanilla")
 
 
-def time_planners(agent, env, starts, goals, budget, prm_nodes):
-    out = {}
-    ctx = PlanningContext(agent, goal_valid=env.is_free)
-    for label, kw in DEFAULTS.items():
-        name = label.split("_")[0]
-        if name == "prm":
-            kw = {"n_nodes": prm_nodes}
-        planner = PLANNERS[name](**kw).setup(ctx)
-        build = planner.prepare(torch.Generator())  # the roadmap, built once, timed apart from the queries
-        times, q, exact = [], [], 0
-        for s, g in zip(starts, goals):
-            r = planner.solve(s, g, budget=budget, rng=torch.Generator().manual_seed(0))
-            times.append(r.stats.wall_time)
-            q.append(r.stats.q_evals)
-            exact += r.solved
-        out[label] = {"median_ms": 1e3 * statistics.median(times), "p90_ms": 1e3 * sorted(times)[int(0.9 * (len(times) - 1))],
-                      "q_evals_mean": statistics.mean(q), "exact": exact / len(times)}
-        if name == "prm":
-            out[label]["roadmap_build_s"] = build
-        print(label, json.dumps(out[label]), flush=True)
+def planner_cfg(name: str, overrides=()):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("evaluate", overrides=[f"planner={name}", *overrides]).planner
+
+
+class AgentTimer:
+    """Wraps an agent's ``pi`` and ``Q`` (instance attributes shadow the methods) to add up the time spent in them."""
+
+    def __init__(self, agent):
+        self.agent, self.seconds = agent, 0.0
+        for name in ("pi", "Q"):
+            setattr(agent, name, self._timed(getattr(agent, name)))
+
+    def _timed(self, f):
+        def wrapped(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **kw)
+            finally:
+                self.seconds += time.perf_counter() - t0
+        return wrapped
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))]
+
+
+def time_planner(planner, agent, timer, starts, goals, budget):
+    build = planner.prepare(torch.Generator().manual_seed(0))  # a roadmap: built once, timed apart from the queries
+    times, inside, q, p, it, status = [], [], [], [], [], {"exact": 0, "approximate": 0, "failed": 0}
+    for s, g in zip(starts, goals):
+        s_in = agent.spaces.f_goal_to_state(s) if s.shape[-1] != agent.spaces.state.dim else s
+        timer.seconds = 0.0
+        r = planner.solve(s_in, g, budget=budget, rng=torch.Generator().manual_seed(0))
+        times.append(r.stats.wall_time)
+        inside.append(timer.seconds)
+        q.append(r.stats.q_evals)
+        p.append(r.stats.pi_evals)
+        it.append(r.stats.iterations)
+        status[r.status.value] += 1
+    out = {"median_ms": 1e3 * statistics.median(times), "p90_ms": 1e3 * pct(times, 0.9), "max_ms": 1e3 * max(times),
+           "status": status, "exact_rate": status["exact"] / len(times),
+           "q_evals_mean": statistics.mean(q), "pi_evals_mean": statistics.mean(p), "iterations_median": statistics.median(it),
+           "agent_time_share": sum(inside) / max(sum(times), 1e-12)}
+    if build:
+        out["roadmap_build_s"] = build
     return out
+
+
+def ompl_rrt_connect(walls: torch.Tensor, starts, goals, goal_threshold: float, max_time: float):
+    """OMPL's RRT-Connect in the maze's continuous space, the wall grid as the validity check
+    (segments checked at 1% of a cell). None if OMPL is not installed."""
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+    except ImportError:
+        return None
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    w = walls.cpu().numpy()
+    rows, cols = w.shape
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    for d, hi in enumerate((rows, cols)):
+        bounds.setLow(d, 0.0)
+        bounds.setHigh(d, float(hi))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+
+    def valid(state) -> bool:
+        r, c = int(state[0]), int(state[1])
+        return 0 <= r < rows and 0 <= c < cols and not w[r, c]
+
+    ss.setStateValidityChecker(valid)
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(0.01 / space.getMaximumExtent())
+    ss.setPlanner(og.RRTConnect(si))
+    times, exact, lengths = [], 0, []
+    for s, g in zip(starts, goals):
+        a, z = space.allocState(), space.allocState()
+        a[0], a[1], z[0], z[1] = float(s[0]), float(s[1]), float(g[0]), float(g[1])
+        ss.clear()
+        ss.setStartAndGoalStates(a, z, goal_threshold)
+        t0 = time.perf_counter()
+        ss.solve(max_time)
+        times.append(time.perf_counter() - t0)
+        if ss.haveExactSolutionPath():
+            exact += 1
+            lengths.append(ss.getSolutionPath().length())
+    return {"median_ms": 1e3 * statistics.median(times), "p90_ms": 1e3 * pct(times, 0.9), "exact_rate": exact / len(times),
+            "path_length_median": statistics.median(lengths) if lengths else None}
+
+
+def mazes(n_pairs: int):
+    """(name, env, H, starts, goals): the held-out mazes (uniform pairs) and FourRooms x1 / x5 (cross-room)."""
+    for name, rows in HELD_OUT.items():
+        env = PointMazeEnv(maze=rows, num_envs=1, seed=0)
+        pts = env.sample_free(2 * n_pairs, torch.Generator().manual_seed(2024)).reshape(2, n_pairs, 2)
+        yield name, env, 5, pts[0], pts[1]
+    for rf, H in ((1, 5), (5, 7)):
+        env = PointMazeEnv(resize_factor=rf, num_envs=1, seed=0)
+        yield f"four_rooms_x{rf}", env, H, *cross_room_pairs(env.sample_start, env.sample_free, env.room_of, n_pairs, 2024)
+
+
+def oracle_section(n_pairs: int, budget: Budget, planners):
+    out = {}
+    for name, env, H, starts, goals in mazes(n_pairs):
+        agent = OracleAgent(env, 3, H, buffer_states=2000, seed=1)
+        timer = AgentTimer(agent)
+        ctx = PlanningContext(agent, goal_valid=env.is_free)
+        res = {}
+        for p in planners:
+            res[p] = time_planner(make_planner(planner_cfg(p)).setup(ctx), agent, timer, starts, goals, budget)
+            print(name, p, json.dumps({k: res[p][k] for k in ("median_ms", "p90_ms", "status", "iterations_median")}), flush=True)
+        ref = ompl_rrt_connect(env.walls, starts, goals, float(env.spaces.goal_threshold[0]), budget.max_time or 1.0)
+        if ref is not None:
+            res["ompl_rrt_connect"] = ref
+            print(name, "ompl_rrt_connect", json.dumps(ref), flush=True)
+        out[name] = res
+    return out
+
+
+def trained_section(checkpoint: str, n_pairs: int, budget: Budget, planners):
+    agent, spec = agent_from_checkpoint(load_checkpoint(checkpoint), "cpu")
+    env = spec.build(1, 0)
+    starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, n_pairs, 2024)
+    timer = AgentTimer(agent)
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    res = {}
+    for p in planners:
+        res[p] = time_planner(make_planner(planner_cfg(p)).setup(ctx), agent, timer, starts, goals, budget)
+        print("trained", p, json.dumps({k: res[p][k] for k in ("median_ms", "p90_ms", "status", "iterations_median")}), flush=True)
+    if hasattr(env, "walls"):
+        ref = ompl_rrt_connect(env.walls, starts, goals, float(env.spaces.goal_threshold[0]), budget.max_time or 1.0)
+        if ref is not None:
+            res["ompl_rrt_connect"] = ref
+            print("trained", "ompl_rrt_connect", json.dumps(ref), flush=True)
+    return res, agent, env
 
 
 def time_nearest(agent, env, sizes=(100, 1000, 10_000), loop_cap=1000):
     dist = LearnedDistance(agent)
     i = agent.k - 1
-    goal = torch.tensor([9.5, 9.5])
+    goal = env.spaces.goal.high - 1.5
     res = {}
     for n in sizes:
-        states = env.sample_free(n, torch.Generator().manual_seed(n))
+        states = agent.spaces.f_goal_to_state(env.sample_free(n, torch.Generator().manual_seed(n)))
         reps = 20
         t0 = time.perf_counter()
         for _ in range(reps):
@@ -84,22 +212,25 @@ def time_nearest(agent, env, sizes=(100, 1000, 10_000), loop_cap=1000):
 def main() -> None:
     register_resolvers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--pairs", type=int, default=20)
-    ap.add_argument("--max-time", type=float, default=2.0)
+    ap.add_argument("--checkpoint", default=None, help="a trained point-maze checkpoint (with train.save_buffers=true for the PRM)")
+    ap.add_argument("--pairs", type=int, default=30)
+    ap.add_argument("--trained-pairs", type=int, default=50)
+    ap.add_argument("--max-time", type=float, default=2.0, help="the wall-time budget of a solve, seconds")
+    ap.add_argument("--planners", nargs="+", default=list(PLANNERS), help="conf/planner names")
+    ap.add_argument("--skip-oracle", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "plan_speed.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
-    env = PointMazeEnv(num_envs=1, seed=0)
-    starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, args.pairs, 2024)
     budget = Budget(max_time=args.max_time)
-    oracle = time_planners(OracleAgent(env, 3, 5), env, starts, goals, budget, 300)
-    report = {"pairs": args.pairs, "budget_s": args.max_time, "oracle": oracle}
+    report = {"pairs": args.pairs, "budget_s": args.max_time, "planners": args.planners,
+              "machine": {"cpu": platform.processor() or platform.machine(), "threads": 1}}
+    if not args.skip_oracle:
+        report["oracle"] = oracle_section(args.pairs, budget, args.planners)
     if args.checkpoint:
-        agent, spec = agent_from_checkpoint(load_checkpoint(args.checkpoint), "cpu")
-        tenv = spec.build(1, 0)
-        report["trained"] = time_planners(agent, tenv, starts, goals, budget, 1000)
+        report["trained"], agent, env = trained_section(args.checkpoint, args.trained_pairs, budget, args.planners)
+        report["trained_checkpoint"] = args.checkpoint
     else:
+        env = PointMazeEnv(num_envs=1, seed=0)
         with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):  # the default agent, untrained
             agent = make_agent(compose("train", overrides=["layers=3"]), env.spaces, 0)
     report["nearest"] = time_nearest(agent, env)

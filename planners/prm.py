@@ -34,8 +34,13 @@ class BufferPRM(Planner):
     closed_loop = True
 
     def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
-                 pairs_per_iteration: int = 65_536):
+                 pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128):
         super().__init__()
+        if sparsify is not None and not 1.0 <= sparsify < max_dist:
+            raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}")
+        if sparsify_chunk < 1:
+            raise ValueError(f"sparsify_chunk must be >= 1, got {sparsify_chunk}")
+        self.sparsify, self.sparsify_chunk = sparsify, sparsify_chunk
         if n_nodes < 2:
             raise ValueError(f"n_nodes must be >= 2, got {n_nodes}")
         if max_dist <= 0:
@@ -89,15 +94,22 @@ class BufferPRM(Planner):
             states = buf.storage[idx][keys.T_STATE].to(self.context.device)
             rm = self._roadmap = {"version": version, "states": states, "nodes": self.context.spaces.f_state_to_goal(states),
                                   "D": torch.empty(n, n, device=self.context.device), "rows": 0, "sp": None}
-        n = rm["states"].shape[0]
-        targets, step = self._targets(rm["nodes"]), max(1, self.pairs_per_iteration // n)
-        while rm["rows"] < n:
-            if clock.exhausted():
+            if self.sparsify is not None:  # candidates, of which the kept ones become the nodes
+                rm.update(cand_states=rm.pop("states"), cand_nodes=rm.pop("nodes"), D=torch.empty(0, 0, device=self.context.device),
+                          kept=torch.zeros(0, dtype=torch.long, device=self.context.device))
+        if self.sparsify is not None:
+            if not self._build_sparse(rm, clock):
                 return False
-            clock.tick()
-            r0, r1 = rm["rows"], min(n, rm["rows"] + step)
-            rm["D"][r0:r1] = self._steps(self.dist.pairwise(self.layer, rm["states"][r0:r1], targets))
-            rm["rows"] = r1
+        else:
+            n = rm["states"].shape[0]
+            targets, step = self._targets(rm["nodes"]), max(1, self.pairs_per_iteration // n)
+            while rm["rows"] < n:
+                if clock.exhausted():
+                    return False
+                clock.tick()
+                r0, r1 = rm["rows"], min(n, rm["rows"] + step)
+                rm["D"][r0:r1] = self._steps(self.dist.pairwise(self.layer, rm["states"][r0:r1], targets))
+                rm["rows"] = r1
         if rm["sp"] is None:
             D = rm.pop("D")
             W = torch.where(D < self.max_dist, D, torch.zeros_like(D)).cpu().numpy().astype(np.float64)
@@ -105,6 +117,42 @@ class BufferPRM(Planner):
             sp_dist, pred = shortest_path(W, method="D", directed=True, return_predecessors=True)
             rm.update(edges=torch.nonzero(torch.as_tensor(W) > 0),
                       sp=torch.as_tensor(sp_dist, dtype=torch.float32, device=self.context.device), pred=pred)
+        return True
+
+    def _build_sparse(self, rm: dict, clock: BudgetClock) -> bool:
+        """``sparsify`` (ours, after Sparse Graphical Memory): candidates join in chunks; one joins only if
+        no node already in the roadmap is within ``sparsify`` actions of it both ways (interchangeable
+        under the critic: the same places reach it and it reaches the same places). A chunk costs one
+        batched pass each way against the kept nodes and one within the chunk, and the kept nodes'
+        distances come from those passes: no full ``n x n`` pass. True once every candidate is seen."""
+        L, tau, n = self.layer, self.sparsify, rm["cand_states"].shape[0]
+        while rm["rows"] < n:
+            if clock.exhausted():
+                return False
+            clock.tick()
+            r0, r1 = rm["rows"], min(n, rm["rows"] + self.sparsify_chunk)
+            cs, ct = rm["cand_states"][r0:r1], self._targets(rm["cand_nodes"][r0:r1])
+            kept = rm["kept"]
+            ks, kt = rm["cand_states"][kept], self._targets(rm["cand_nodes"][kept])
+            out = self._steps(self.dist.pairwise(L, cs, kt))  # (c, m): candidate -> kept node
+            inn = self._steps(self.dist.pairwise(L, ks, ct))  # (m, c): kept node -> candidate
+            cc = self._steps(self.dist.pairwise(L, cs, ct))  # (c, c)
+            covered = ((out <= tau) & (inn.T <= tau)).any(-1) if len(kept) else torch.zeros(r1 - r0, dtype=torch.bool, device=cs.device)
+            mutual = (cc <= tau) & (cc.T <= tau)
+            new: list[int] = []
+            for x in range(r1 - r0):  # greedy within the chunk, in draw order
+                if not bool(covered[x]) and not (new and bool(mutual[x, new].any())):
+                    new.append(x)
+            sel = torch.tensor(new, dtype=torch.long, device=kept.device)
+            m = len(kept)
+            D = torch.empty(m + len(new), m + len(new), device=rm["D"].device)
+            D[:m, :m] = rm["D"]
+            D[:m, m:] = inn[:, sel]
+            D[m:, :m] = out[sel]
+            D[m:, m:] = cc[sel][:, sel]
+            rm["D"], rm["kept"], rm["rows"] = D, torch.cat([kept, sel + r0]), r1
+        if "states" not in rm:
+            rm["states"], rm["nodes"] = rm["cand_states"][rm["kept"]], rm["cand_nodes"][rm["kept"]]
         return True
 
     def planner_data(self) -> PlannerData:

@@ -71,3 +71,82 @@ def test_the_roadmap_is_built_under_the_budget_and_finished_by_later_solves(prm)
     plan = prm.solve(start, goal, budget=Budget(max_time=None, max_iterations=3), rng=torch.Generator())
     assert plan.status == Status.EXACT and plan.stats.iterations == 3  # 2 rows left, then the query
     assert plan.cost == pytest.approx(12.0)
+
+
+def _oracle_prm(**kw):
+    from hac.oracle import OracleAgent
+
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=200, seed=1)
+    return env, agent, BufferPRM(n_nodes=200, max_dist=4.0, **kw).setup(PlanningContext(agent, goal_valid=env.is_free))
+
+
+def test_a_sparsified_roadmap_keeps_no_interchangeable_pair_and_covers_every_candidate():
+    """``sparsify``: of 200 buffer states fewer than half become nodes; no two nodes are within ``sparsify``
+    actions both ways; every dropped candidate has such a node; the kept nodes' distances (assembled
+    chunk by chunk) are those a fresh pass gives; and a cross-room query still gets an exact plan."""
+    env, _, prm = _oracle_prm(sparsify=2.0, sparsify_chunk=64)
+    prm.prepare(torch.Generator().manual_seed(0))
+    rm = prm._roadmap
+    n = rm["nodes"].shape[0]
+    assert 10 < n < 100
+    steps = prm._steps(prm.dist.pairwise(0, rm["cand_states"], prm._targets(rm["cand_nodes"])))  # all candidates, fresh
+    kept = rm["kept"]
+    both = (steps <= 2.0) & (steps.T <= 2.0)
+    inner = both[kept][:, kept].clone()
+    inner.fill_diagonal_(False)
+    assert not bool(inner.any())
+    assert bool(both[:, kept].any(-1).all())  # every candidate: kept, or interchangeable with a kept node
+    fresh = prm._steps(prm.dist.pairwise(0, rm["states"], prm._targets(rm["nodes"])))
+    W = torch.where(fresh < 4.0, fresh, torch.zeros_like(fresh))
+    W.fill_diagonal_(0.0)
+    assert torch.equal(torch.nonzero(W > 0), rm["edges"])
+    start, goal = torch.tensor([1.5, 1.5]), torch.tensor([9.5, 9.5])
+    plan = prm.solve(start, goal, budget=Budget(max_time=None, max_iterations=5), rng=torch.Generator())
+    assert plan.status is Status.EXACT and bool(env.is_free(plan.waypoints).all())
+
+
+def test_a_sparsified_roadmap_is_built_across_solves_when_the_budget_is_short():
+    _, _, prm = _oracle_prm(sparsify=2.0, sparsify_chunk=50)
+    start, goal = torch.tensor([1.5, 1.5]), torch.tensor([9.5, 9.5])
+    statuses = [prm.solve(start, goal, budget=Budget(max_time=None, max_iterations=3), rng=torch.Generator()).status
+                for _ in range(4)]
+    assert statuses[:1] == [Status.FAILED] and statuses[-1] is Status.EXACT  # 4 chunks, 3 a solve
+
+
+def test_sparsify_must_be_below_max_dist():
+    with pytest.raises(ValueError, match="sparsify must be null or in"):
+        BufferPRM(max_dist=3.0, sparsify=3.0)
+
+
+def test_a_sparsified_roadmap_keeps_the_direction_of_an_asymmetric_critic():
+    """A scripted layer 0 for which going up a column costs 3x going down: the roadmap's shortest
+    paths equal those of a fresh pass over the kept nodes (each chunk's two passes stay in their
+    direction), and a candidate is dropped only when it is close both ways."""
+    from scipy.sparse.csgraph import shortest_path
+
+    env = PointMazeEnv(num_envs=1, seed=0)
+
+    def q0(s, g, a):
+        d = g - s
+        return -(d[..., 0].abs() + torch.where(d[..., 1] > 0, 3.0, 1.0) * d[..., 1].abs())
+
+    agent = plane_agent(1, 10, env, q0=q0)
+    pts = torch.rand(150, 2, generator=torch.Generator().manual_seed(0)) * 10.0
+    buf = TensorDictReplayBuffer(storage=LazyTensorStorage(200))
+    buf.extend(TensorDict({keys.T_STATE: pts}, batch_size=[len(pts)]))
+    agent.layers[0].buffer = buf
+    prm = BufferPRM(n_nodes=150, max_dist=6.0, layer=0, sparsify=2.5, sparsify_chunk=40).setup(PlanningContext(agent))
+    prm.prepare(torch.Generator().manual_seed(0))
+    rm = prm._roadmap
+    steps = prm._steps(prm.dist.pairwise(0, rm["cand_states"], prm._targets(rm["cand_nodes"])))
+    kept = rm["kept"]
+    one_way = (steps[:, kept] <= 2.5) | (steps[kept].T <= 2.5)
+    both = (steps[:, kept] <= 2.5) & (steps[kept].T <= 2.5)
+    assert bool(both.any(-1).all()) and bool((one_way & ~both).any())  # some dropped only under a one-way test
+    fresh = steps[kept][:, kept]
+    W = torch.where(fresh < 6.0, fresh, torch.zeros_like(fresh)).double().numpy()
+    for i in range(len(W)):
+        W[i, i] = 0.0
+    want = shortest_path(W, method="D", directed=True)
+    assert torch.allclose(rm["sp"].double(), torch.as_tensor(want), atol=1e-4)

@@ -9,3 +9,4 @@ defaults:
 label: prm_l1
 layer: 1
 max_dist: 2.0
+sparsify: null          # every drawn state a node: how its ant figures were measured

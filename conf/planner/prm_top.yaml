@@ -7,3 +7,4 @@ defaults:
 label: prm_top
 layer: -1               # the top layer (negative: counted from the top)
 max_dist: 2.5           # in the top layer's actions to go
+sparsify: null          # every drawn state a node: how its ant figures were measured
