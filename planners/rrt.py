@@ -73,7 +73,7 @@ class HACRRT(Planner):
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
                  support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
-                 snap_to_support: bool = False, connect: bool = False, block: bool = False):
+                 snap_to_support: bool = False, connect: bool = False, block: bool = False, node_layer: int = 1):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -109,6 +109,7 @@ class HACRRT(Planner):
             raise ValueError("snap_to_support moves waypoints onto the buffer's states: set support_radius too")
         self.snap_to_support = snap_to_support
         self.connect, self.block = connect, block
+        self.node_layer = node_layer
         self._support: torch.Tensor | None = None
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
         self.last_query: RRTQuery | None = None
@@ -134,6 +135,11 @@ class HACRRT(Planner):
             self.execute_layer += agent.k
         if self.execute_layer is not None and not 0 <= self.execute_layer <= agent.k - 1:
             raise ValueError(f"execute_layer must be in [0, {agent.k - 1}] or null, got {self.execute_layer}")
+        if self.node_layer < 0:
+            self.node_layer += agent.k
+        if not 1 <= self.node_layer <= agent.k - 1:
+            raise ValueError(f"node_layer must be in [1, {agent.k - 1}] (the layer whose subgoals join the tree; -1: the top), "
+                             f"got {self.node_layer}")
         if not 0 <= self.smooth_layer <= agent.k - 1:
             raise ValueError(f"smooth_layer must be in [0, {agent.k - 1}], got {self.smooth_layer}")
         self.thresholds = t
@@ -199,7 +205,7 @@ class HACRRT(Planner):
         if self.snap_to_support and len(points) > 2:  # each waypoint but the goal onto the nearest place the agent has been
             inner = points[1:-1]
             points = torch.cat([points[:1], self._support[torch.cdist(inner, self._support).argmin(-1)], points[-1:]])
-        layer = 0
+        layer = self.node_layer - 1  # the tree's edges pass that layer's check
         if self.smooth:
             points = self._shortcut(points)
             layer = self.smooth_layer
@@ -220,7 +226,7 @@ class HACRRT(Planner):
         ``g`` (in this call; for the query goal at the top, for the whole query), so a rejected
         proposal is not repeated: with a deterministic policy the same node and goal give the same
         subgoal. When every node is blocked the blocks are lifted."""
-        sp = self.context.spaces
+        agent = self.context.agent
         blocked: set[int] = q.blocked if (self.block and i == self.context.agent.k - 1 and g is q.goal) else set()
         added = 0
         for _ in range(self.n_steps):
@@ -232,10 +238,11 @@ class HACRRT(Planner):
             if len(blocked) >= len(q.tree):
                 blocked.clear()
             j, s = self._nearest(q, i, g_star, blocked if (pursue and self.block) else None)
-            if self.block and i == 1 and pursue and bool(reached(sp.f_state_to_subgoal(s), g_star, sp.subgoal_threshold)):
-                break  # layer 1's goal is in the tree already: the steps left would add nothing
+            m = self.node_layer
+            if self.block and i == m and pursue and bool(reached(agent.achieved(i, s), g_star, agent.goal_threshold(i))):
+                break  # the node layer's goal is in the tree already: the steps left would add nothing
             size = len(q.tree)
-            if i == 1 and self.connect and self._connect(q, j, s, g_star):
+            if i == m and self.connect and self._connect(q, j, s, g_star):
                 pass
             else:
                 self._attempt(q, i, j, s, g_star)
@@ -250,7 +257,7 @@ class HACRRT(Planner):
         layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
         sp = self.context.spaces
         v, frac, gap = self._propose(i, s, g_star, self._scores(q, i, g_star).a[j])  # pi from the nearest-node pass
-        retries = self.interp_retries if i == 1 else 0
+        retries = self.interp_retries if i == self.node_layer else 0
         for attempt in range(retries + 1):
             if attempt:  # rejected: try half as far along the same line
                 here = sp.f_state_to_subgoal(s)
@@ -258,22 +265,23 @@ class HACRRT(Planner):
             thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
             d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
             if d >= thr:  # the collision check
-                if i == 1:
+                if i == self.node_layer:
                     q.rejected.append(sp.f_subgoal_to_goal(v))
                 continue
-            if i > 1:
+            if i > self.node_layer:
                 self._expand(q, i - 1, v)
             elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
                 self._add(q, sp.f_subgoal_to_goal(v), j, d)
             return
 
     def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor) -> bool:
-        """``connect`` (ours; the seed's code adds a target the layer below deems close): layer 1's
-        goal itself joins the tree as a child of node j when layer 0's check passes for it
-        (``-Q_0 < threshold_0``, unscaled). True if it joined."""
-        g0 = self.context.spaces.f_goal_to_subgoal(g_star) if self.context.agent.goal_in_g(1) else g_star
-        d = float(self._scores(q, 0, g0).d[j])
-        if d >= self.thresholds[0]:
+        """``connect`` (ours; the seed's code adds a target the layer below deems close): the node
+        layer's goal itself joins the tree as a child of node j when the check of the layer below
+        passes for it (``-Q_{m-1} < threshold_{m-1}``, unscaled). True if it joined."""
+        m = self.node_layer
+        g0 = self.context.spaces.f_goal_to_subgoal(g_star) if self.context.agent.goal_in_g(m) else g_star
+        d = float(self._scores(q, m - 1, g0).d[j])
+        if d >= self.thresholds[m - 1]:
             return False
         size = len(q.tree)
         self._add(q, self.context.spaces.f_subgoal_to_goal(g_star), j, d)
@@ -341,7 +349,7 @@ class HACRRT(Planner):
         sp = self.context.spaces
         if v is None:
             v = self.dist.pi(i, s.unsqueeze(0), g_star.unsqueeze(0))[0]
-        if i != 1:
+        if i != self.node_layer:
             return v, 1.0, float("inf")
         here = sp.f_state_to_subgoal(s)
         gap = float((sp.f_subgoal_to_goal(v) - sp.f_subgoal_to_goal(here)).norm())

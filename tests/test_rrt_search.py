@@ -34,20 +34,25 @@ def _world(maze: str):
     return env, agent, pairs
 
 
+@pytest.mark.parametrize("name", ["rrt", "rrt_coarse"])
 @pytest.mark.parametrize("maze", sorted(HELD_OUT))
-def test_the_default_rrt_plans_exactly_on_held_out_mazes(maze):
-    """planner=rrt as shipped, with the oracle: every one of 12 uniform pairs gets an exact plan
-    within 300 iterations, its waypoints in free space, each within layer 0's reach of the one before."""
+def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
+    """planner=rrt / rrt_coarse as shipped, with the oracle: every one of 12 uniform pairs gets an
+    exact plan within 300 iterations, its waypoints in free space, each within reach of the one before
+    by the check of the layer that walks them (layer 0; layer 1 for rrt_coarse)."""
     env, agent, (starts, goals) = _world(maze)
-    planner = make_planner(_planner_cfg("rrt").planner).setup(PlanningContext(agent, goal_valid=env.is_free))
+    planner = make_planner(_planner_cfg(name).planner).setup(PlanningContext(agent, goal_valid=env.is_free))
     thr = agent.H - 0.5
     for s, g in zip(starts, goals):
         plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
         assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist(), plan.stats)
+        assert plan.layer == (0 if name == "rrt" else 1)
         pts = torch.cat([s[None], plan.waypoints])
         assert bool(env.is_free(pts).all())
-        d = LearnedDistance(agent)(0, pts[:-1], pts[1:])
+        d = LearnedDistance(agent)(plan.layer, pts[:-1], pts[1:])
         assert bool((d[:-1] < thr).all()), (maze, d)  # the last hop: a node within the goal's threshold
+        if name == "rrt_coarse":
+            assert plan.stats.iterations <= 5  # the top layer's hops: a few iterations
 
 
 def test_the_held_out_mazes_are_hard_for_the_paper_algorithm():
@@ -120,6 +125,13 @@ def test_the_score_cache_gives_the_nearest_node_of_a_fresh_pass_as_the_tree_grow
                 want, d = dist.nearest(i, q.tree.states, g, tie_tol)
                 assert float(d[j]) <= float(d[want]) + (tie_tol or 0) + 1e-5 and (tie_tol is not None or j == want)
                 assert torch.allclose(rrt._scores(q, i, g).d, d, atol=1e-5)
+
+
+def test_node_layer_must_name_a_layer_with_one_below():
+    agent = OracleAgent(ENV, 3, 5, buffer_states=0)
+    for bad in (0, 3, -3):
+        with pytest.raises(ValueError, match="node_layer must be in"):
+            HACRRT(node_layer=bad).setup(PlanningContext(agent))
 
 
 def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():

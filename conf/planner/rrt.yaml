@@ -13,6 +13,8 @@ interp_frac: null       # ... and to at most this part of the way (the seed's co
 scale_threshold: true   # layer 0's threshold scaled by the interpolated fraction (ours; the seed's code: false)
 interp_retries: 0       # ours: on rejection retry at half the distance, this many times (0: the paper)
 n_steps: 10             # N: expansion steps per layer and call
+node_layer: 1           # the layer whose (interpolated) subgoals join the tree, checked by the layer below, which then walks
+                        # the waypoints (1: the paper; -1: the top: far fewer nodes on a big maze, each hop up to H^(k-1) steps)
 max_nodes: 20_000
 smooth: false           # shortcut the found path with smooth_layer's reachability check (paper section VII)
 smooth_layer: 0         # the layer whose check shortcuts, and that then executes the waypoints (0 .. the top; -1: the top)

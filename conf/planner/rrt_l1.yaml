@@ -1,9 +1,9 @@
 # HAC-RRT walked by layers 0-1 (ours, for the ant): rrt_top's tree with its nodes kept within 0.25 m of
 # where layer 0's buffer has been (no waypoint pressed against a wall), shortcut to hops layer 1 deems
-# within 2 of its actions (the best of a sweep on other pairs); with the hand-over to the whole hierarchy
-# at the first stuck it beat vanilla by 5 and 10 points on two ant checkpoints in one sitting, by 1 and 6
-# in another (its budget is wall time); with 3 hand-backs and smooth_threshold=1.5, by 3 and 14 (README):
-#   python evaluate.py planner=rrt_l1 execute.replan=true execute.max_replans=0 execute.fallback=true execute.handbacks=3 budget.max_time=0.1 checkpoint=<ant best.pt>
+# within 2 of its actions (the best of a sweep on other pairs). With the search fixes of planner=rrt
+# (connect, block), the hand-over at the first stuck, 3 hand-backs and an iteration budget it beat
+# vanilla by 5 and 9 points on two ant checkpoints (0.97 / 0.87 against 0.92 / 0.78; README):
+#   python evaluate.py planner=rrt_l1 execute.replan=true execute.max_replans=0 execute.fallback=true execute.handbacks=3 budget.max_time=null budget.max_iterations=150 checkpoint=<ant best.pt>
 defaults:
   - rrt_top
   - _self_
