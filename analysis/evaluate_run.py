@@ -234,7 +234,7 @@ class EvalRecording:
             self.first_plan_data = planner.planner_data()
         if b < self.episodes:
             self.recorder.log_plan(b, self.starts[b].cpu(), self.goals[b].cpu(), planner.planner_data(), plan.waypoints,
-                                   tree=planner.name == "rrt")
+                                   tree=planner.name in ("rrt", "rrt_connect"))
 
     def finish(self, tracker, env, starts, ex, out_dir: Path, label: str) -> None:
         from analysis.plan_plot import plan_figure

@@ -187,7 +187,7 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
 
 
-PLANNER_NAMES = ("vanilla", "rrt", "prm")  # ``planners.PLANNERS`` (checked there too)
+PLANNER_NAMES = ("vanilla", "rrt", "rrt_connect", "prm")  # ``planners.PLANNERS`` (checked there too)
 QUERY_PAIRS = ("cross_room", "uniform")
 
 

@@ -192,16 +192,15 @@ class HACRRT(Planner):
         if bool(reached(q.tree.nodes[0], goal, sp.goal_threshold)):
             q.found = 0
         while q.found < 0 and not self._stop(q):
-            self._expand(q, agent.k - 1, goal)
+            self._iterate(q)
         stats = self.dist.stats
-        stats.iterations, stats.nodes = q.clock.iterations, len(q.tree)
+        stats.iterations, stats.nodes = q.clock.iterations, self._size(q)
         if q.found >= 0:
             status, end = Status.EXACT, q.found
         else:
             end, _ = self.dist.nearest(agent.k - 1, q.tree.states, goal)  # flat-Q ties told apart by the layers below
             status = Status.APPROXIMATE if end > 0 else Status.FAILED
-        path = q.tree.path_to(end)
-        points = torch.cat([q.tree.nodes[path], goal.unsqueeze(0)])  # root .. end, then the goal
+        points, cost = self._path(q, end)  # root .. end, then the goal
         if self.snap_to_support and len(points) > 2:  # each waypoint but the goal onto the nearest place the agent has been
             inner = points[1:-1]
             points = torch.cat([points[:1], self._support[torch.cdist(inner, self._support).argmin(-1)], points[-1:]])
@@ -211,9 +210,20 @@ class HACRRT(Planner):
             layer = self.smooth_layer
         if self.execute_layer is not None:
             layer = self.execute_layer
-        cost = float(q.tree.costs()[end]) if status is not Status.FAILED else float("inf")
+        cost = cost if status is not Status.FAILED else float("inf")
         stats.wall_time = time.perf_counter() - t0
         return PlanResult(status, points[1:], layer, cost, stats)
+
+    def _iterate(self, q: RRTQuery) -> None:
+        """One round of Algorithm 1's loop: the top layer's expansion toward the query goal."""
+        self._expand(q, self.context.agent.k - 1, q.goal)
+
+    def _size(self, q: RRTQuery) -> int:
+        return len(q.tree)
+
+    def _path(self, q: RRTQuery, end: int) -> tuple[torch.Tensor, float]:
+        """The waypoints root .. ``end`` then the goal ``(W, dim G)``, and the path's cost."""
+        return torch.cat([q.tree.nodes[q.tree.path_to(end)], q.goal.unsqueeze(0)]), float(q.tree.costs()[end])
 
     def _stop(self, q: RRTQuery) -> bool:
         return q.found >= 0 or len(q.tree) >= self.max_nodes or q.clock.exhausted()

@@ -15,6 +15,7 @@ from hac.oracle import OracleAgent
 from planners.base import Budget, PlanningContext, Status
 from planners.distance import LearnedDistance
 from planners.rrt import HACRRT
+from planners.rrt_connect import HACRRTConnect
 from tests.helpers import make_agent, plane_agent
 from tests.mazes import HELD_OUT
 
@@ -34,10 +35,10 @@ def _world(maze: str):
     return env, agent, pairs
 
 
-@pytest.mark.parametrize("name", ["rrt", "rrt_coarse"])
+@pytest.mark.parametrize("name", ["rrt", "rrt_coarse", "rrt_connect"])
 @pytest.mark.parametrize("maze", sorted(HELD_OUT))
 def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
-    """planner=rrt / rrt_coarse as shipped, with the oracle: every one of 12 uniform pairs gets an
+    """planner=rrt / rrt_coarse / rrt_connect as shipped, with the oracle: every one of 12 uniform pairs gets an
     exact plan within 300 iterations, its waypoints in free space, each within reach of the one before
     by the check of the layer that walks them (layer 0; layer 1 for rrt_coarse)."""
     env, agent, (starts, goals) = _world(maze)
@@ -46,7 +47,7 @@ def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
     for s, g in zip(starts, goals):
         plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
         assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist(), plan.stats)
-        assert plan.layer == (0 if name == "rrt" else 1)
+        assert plan.layer == (1 if name == "rrt_coarse" else 0)
         pts = torch.cat([s[None], plan.waypoints])
         assert bool(env.is_free(pts).all())
         d = LearnedDistance(agent)(plan.layer, pts[:-1], pts[1:])
@@ -125,6 +126,30 @@ def test_the_score_cache_gives_the_nearest_node_of_a_fresh_pass_as_the_tree_grow
                 want, d = dist.nearest(i, q.tree.states, g, tie_tol)
                 assert float(d[j]) <= float(d[want]) + (tie_tol or 0) + 1e-5 and (tie_tol is not None or j == want)
                 assert torch.allclose(rrt._scores(q, i, g).d, d, atol=1e-5)
+
+
+def test_rrt_connect_joins_a_goal_tree_grown_with_the_check_in_the_walking_direction():
+    """Layer 0 reaches a point only from below it (a one-way ramp: rows may only increase): the
+    goal tree grown from row 9.5 keeps only points above the goal-tree node they lead to, and the
+    joined plan climbs row by row."""
+
+    def q0(s, g, a):
+        ok = (g[..., 0] >= s[..., 0] - 0.25) & ((g - s).norm(dim=-1) < 1.5)  # up, and within one action
+        return torch.where(ok, torch.full(ok.shape, -1.0), torch.full(ok.shape, -5.0))
+
+    agent = plane_agent(2, 5, ENV, q0=q0)
+    rrt = HACRRTConnect(goal_bias=1.0, interp_dist=1.0, scale_threshold=False, tie_tol=None, block=True, n_steps=1)
+    rrt.setup(PlanningContext(agent))
+    plan = rrt.solve(torch.tensor([1.5, 5.5]), torch.tensor([9.5, 5.5]), budget=Budget(max_time=None, max_iterations=400),
+                     rng=torch.Generator().manual_seed(0))
+    assert plan.status is Status.EXACT
+    q = rrt.last_query
+    assert len(q.goal_tree) > 1 and q.link[1] >= 0
+    gt = q.goal_tree
+    for k in range(1, len(gt)):  # each goal-tree point lies at or below (smaller row than) the node it reaches
+        assert float(gt.nodes[k, 0]) <= float(gt.nodes[int(gt.parent[k]), 0]) + 0.25
+    rows = torch.cat([torch.tensor([[1.5, 5.5]]), plan.waypoints])[:, 0]
+    assert bool((rows[1:] >= rows[:-1] - 0.25).all()) and torch.allclose(plan.waypoints[-1], torch.tensor([9.5, 5.5]))
 
 
 def test_node_layer_must_name_a_layer_with_one_below():
