@@ -26,18 +26,20 @@ from analysis.compare import table  # noqa: E402
 from analysis.evaluate_run import evaluate_from_config  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
 
+# Settings measured before planner=rrt re-planned by default (planner.replan) and before the PRM sparsified by
+# default pin execute.replan=false / planner.sparsify=null, so that each keeps the meaning its figures had.
 SETTINGS = {
     "vanilla": ["planner=vanilla"],
     "vanilla_replan": ["planner=vanilla", "execute.replan=true"],
     # the seed's own settings: layer 0 walks the path, 50 actions a waypoint, no re-planning
     "rrt_paper": ["planner=rrt_paper"],
-    "rrt": ["planner=rrt"],
+    "rrt": ["planner=rrt", "execute.replan=false"],
     # layer 0 walks the tree's nodes without restarting at each one, 27 actions a waypoint
-    "rrt_l0_keep": ["planner=rrt", "execute.reset_on_waypoint=false", "execute.waypoint_steps=27"],
+    "rrt_l0_keep": ["planner=rrt", "execute.replan=false", "execute.reset_on_waypoint=false", "execute.waypoint_steps=27"],
     "rrt_paper_keep": ["planner=rrt_paper", "execute.reset_on_waypoint=false"],
     "rrt_replan": ["planner=rrt", "planner.tie_tol=0.3", "execute.replan=true"],
     # ours: shortcut the tree's path with layer 1's check; layers 0-1 walk it (H^2 actions a waypoint)
-    "rrt_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3"],
+    "rrt_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3", "execute.replan=false"],
     "rrt_l1_replan": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
                       "execute.replan=true"],
     # ours: the whole hierarchy walks the tree's path, shortcut to hops the top layer deems within
@@ -49,9 +51,9 @@ SETTINGS = {
                          "budget.max_time=0.1"],
     # the same, the layers below finishing their subgoals when the top layer's waypoint changes
     "rrt_top_keep": ["planner=rrt_top", "execute.replan=true", "budget.max_time=0.1", "execute.reset_on_waypoint=false"],
-    "prm": ["planner=prm"],
-    "prm_replan": ["planner=prm", "execute.replan=true"],
-    "prm_l1": ["planner=prm", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
+    "prm": ["planner=prm", "planner.sparsify=null"],
+    "prm_replan": ["planner=prm", "planner.sparsify=null", "execute.replan=true"],
+    "prm_l1": ["planner=prm", "planner.sparsify=null", "planner.layer=1", "planner.max_dist=3.0", "execute.replan=true"],
     # layer 1 walks the roadmap; an ant stuck with no re-plan left is handed to the whole hierarchy
     "prm_l1_fb": ["planner=prm_l1", "planner.max_dist=3.0", "execute.replan=true", "execute.fallback=true"],
     "prm_l1_fb0": ["planner=prm_l1", "planner.max_dist=3.0", "execute.replan=true", "execute.max_replans=0",

@@ -37,7 +37,8 @@ class BufferPRM(Planner):
                  pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128):
         super().__init__()
         if sparsify is not None and not 1.0 <= sparsify < max_dist:
-            raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}")
+            raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}: "
+                             "set planner.sparsify below max_dist, or null")
         if sparsify_chunk < 1:
             raise ValueError(f"sparsify_chunk must be >= 1, got {sparsify_chunk}")
         self.sparsify, self.sparsify_chunk = sparsify, sparsify_chunk
@@ -174,7 +175,8 @@ class BufferPRM(Planner):
         clock = BudgetClock(budget)
         stats = self.dist.stats
         if not self._build(clock, rng):  # the budget ended first: no plan yet, the roadmap waits half-built
-            stats.iterations, stats.nodes = clock.iterations, self._roadmap["rows"]
+            rm = self._roadmap
+            stats.iterations, stats.nodes = clock.iterations, len(rm["kept"]) if "kept" in rm else rm["rows"]
             stats.wall_time = time.perf_counter() - t0
             return PlanResult(Status.FAILED, goal.unsqueeze(0), self.layer, float("inf"), stats, {"goal": goal, "to_goal": None})
         clock.tick()  # the query itself

@@ -140,8 +140,13 @@ class HACRRT(Planner):
         if not 1 <= self.node_layer <= agent.k - 1:
             raise ValueError(f"node_layer must be in [1, {agent.k - 1}] (the layer whose subgoals join the tree; -1: the top), "
                              f"got {self.node_layer}")
+        if self.node_layer != 1 and self.rewire:
+            raise ValueError(f"rewire (RRT*) checks edges with layer 0: it needs node_layer=1, got node_layer={self.node_layer}")
         if not 0 <= self.smooth_layer <= agent.k - 1:
             raise ValueError(f"smooth_layer must be in [0, {agent.k - 1}], got {self.smooth_layer}")
+        if self.smooth and self.smooth_layer < self.node_layer - 1:
+            raise ValueError(f"smooth_layer={self.smooth_layer} would walk hops of node_layer={self.node_layer} that only layer "
+                             f"{self.node_layer - 1} is known to reach: set planner.smooth_layer >= {self.node_layer - 1}")
         self.thresholds = t
         self.dist = LearnedDistance(agent, self.ensemble_reduce)
         self._support = self._support_points(agent) if self.support_radius is not None else None
@@ -294,7 +299,8 @@ class HACRRT(Planner):
         if d >= self.thresholds[m - 1]:
             return False
         size = len(q.tree)
-        self._add(q, self.context.spaces.f_subgoal_to_goal(g_star), j, d)
+        node = g_star if self.context.agent.goal_in_g(m) else self.context.spaces.f_subgoal_to_goal(g_star)
+        self._add(q, node, j, d)
         return len(q.tree) > size
 
     def _select_goal(self, q: RRTQuery, i: int, g: torch.Tensor) -> torch.Tensor:
@@ -336,10 +342,10 @@ class HACRRT(Planner):
         if self.tie_tol is None:
             j = int(torch.argmin(d))
             return j, q.tree.states[j]
-        tol = max(self.tie_tol, 1e-4)
+        top_plain = i == self.context.agent.k - 1 and g_star is q.goal and self.tie_tol <= 1e-4
+        tol = 1e-4 if top_plain else self.tie_tol
         cand = torch.nonzero(d <= d.min() + tol).reshape(-1)
         g = g_star
-        top_plain = i == self.context.agent.k - 1 and g_star is q.goal and self.tie_tol <= 1e-4
         for lower in () if top_plain else range(i - 1, -1, -1):  # (the query goal at the top, plain: the newest)
             if len(cand) <= 1:
                 break

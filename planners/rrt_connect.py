@@ -27,6 +27,7 @@ class ConnectQuery(RRTQuery):
     goal_tree: Tree | None = None  # root: the query goal; a node's parent is the node it reaches
     link: tuple[int, int] = (-1, -1)  # (start-tree node, goal-tree node) that joined the trees
     link_cost: float = 0.0
+    failed_target: int = -1  # start-tree size when growing toward its newest node last added nothing
 
 
 class HACRRTConnect(HACRRT):
@@ -42,6 +43,9 @@ class HACRRTConnect(HACRRT):
 
     def _size(self, q: ConnectQuery) -> int:
         return len(q.tree) + len(q.goal_tree)
+
+    def _stop(self, q: ConnectQuery) -> bool:
+        return q.found >= 0 or self._size(q) >= self.max_nodes or q.clock.exhausted()
 
     def _iterate(self, q: ConnectQuery) -> None:
         super()._iterate(q)
@@ -86,7 +90,9 @@ class HACRRTConnect(HACRRT):
         sp, m = self.context.spaces, self.node_layer
         gt = q.goal_tree
         target = q.tree.nodes[-1]
-        if float(torch.rand((), generator=q.rng)) < self.random_goal_prob:
+        # a random point instead when asked to, or when the last try toward this same newest node added nothing
+        # (the same node and target would give the same proposal again)
+        if float(torch.rand((), generator=q.rng)) < self.random_goal_prob or q.failed_target == len(q.tree):
             box = sp.goal
             target = box.low + torch.rand(box.dim, generator=q.rng).to(box.low.device) * (box.high - box.low)
         g_m = self._goals(m, target.unsqueeze(0))[0]
@@ -94,15 +100,19 @@ class HACRRTConnect(HACRRT):
         b = int(torch.argmin(d))
         v, frac, gap = self._propose(m, gt.states[b], g_m, a[b])
         x = sp.f_subgoal_to_goal(v)
+        toward_newest = torch.equal(target, q.tree.nodes[-1])
         if frac * gap <= 1e-6 or bool(((gt.nodes - x).abs().amax(-1) < 1e-4).any()):
+            q.failed_target = len(q.tree) if toward_newest else q.failed_target
             return
         if self._support is not None and float((self._support - x).norm(dim=-1).min()) > self.support_radius:
+            q.failed_target = len(q.tree) if toward_newest else q.failed_target
             return
         xs = sp.f_goal_to_state(x)
         thr = self.thresholds[m - 1] * (frac if self.scale_threshold else 1.0)
         back = float(self._reaches(xs.unsqueeze(0), gt.nodes[b : b + 1])[0, 0])  # x -> b: the direction the agent walks
         if back >= thr:
             q.rejected.append(x)
+            q.failed_target = len(q.tree) if toward_newest else q.failed_target
             return
         k = gt.add(x, xs, b, back)
         d_in = self._reaches(q.tree.states, gt.nodes[k : k + 1])[:, 0]  # every start-tree node -> x

@@ -157,6 +157,10 @@ def test_node_layer_must_name_a_layer_with_one_below():
     for bad in (0, 3, -3):
         with pytest.raises(ValueError, match="node_layer must be in"):
             HACRRT(node_layer=bad).setup(PlanningContext(agent))
+    with pytest.raises(ValueError, match="rewire .* needs node_layer=1"):
+        HACRRT(node_layer=2, rewire=True).setup(PlanningContext(agent))
+    with pytest.raises(ValueError, match="set planner.smooth_layer >= 1"):
+        HACRRT(node_layer=2, smooth=True, smooth_layer=0).setup(PlanningContext(agent))
 
 
 def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():
