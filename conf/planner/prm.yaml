@@ -6,7 +6,8 @@ max_dist: 4.0           # in the layer's own actions to go (1 - Q; Q is bounded 
 layer: 0                # whose buffer, distance and execution
 ensemble_reduce: min    # pessimistic over a critic ensemble
 pairs_per_iteration: 65536  # roadmap distances per budget iteration (its nodes are drawn with evaluate's seed)
-sparsify: 1.5           # ours (after Sparse Graphical Memory): a buffer state joins the roadmap only if no node is within this
-                        # many actions of it both ways (trained FourRooms: 45 of 1000 states kept, roadmap 10x faster, same
-                        # success); null: every drawn state is a node (SoRB)
+sparsify: 1.1           # ours (after Sparse Graphical Memory): a buffer state joins the roadmap only if no node is within this
+                        # many actions of it both ways (two trained FourRooms runs: 67-72 of 1000 states kept, the roadmap 5-10x
+                        # faster, success 0.94 / 0.92 against 0.92 / 0.94 with all; 1.5 kept 45-53 and lost 12 points on one);
+                        # null: every drawn state is a node (SoRB)
 sparsify_chunk: 128     # candidates per batched pass while sparsifying
