@@ -22,6 +22,12 @@ nodes it can reach more cheaply). ``interp_retries`` (ours): when layer 0 reject
 interpolated subgoal, try again at half the distance along the same line, up to that many times.
 The straight line from a node to a subgoal around a wall corner cuts the corner, and the
 deterministic nearest-node choice then proposes the same rejected sample over and over.
+
+The search fixes (ours, off in the class, on in ``conf/planner/rrt.yaml``): ``connect`` (the node
+layer's goal joins the tree when the layer below deems it reachable), ``block`` (a node whose
+attempt toward a goal added nothing is not picked for it again). ``node_layer`` picks the layer
+whose subgoals become nodes (1: the paper; the top: ``planner=rrt_coarse``). Every node is scored
+once per (layer, goal) (``_scores``): the nearest-node pass also yields the policy's proposal.
 """
 
 from __future__ import annotations
