@@ -155,6 +155,11 @@ class Planner:
         """Closed-loop planners: the next waypoint ``(dim G,)`` from ``state (dim S,)``."""
         raise NotImplementedError(f"{self.name} is not a closed-loop planner")
 
+    def select_waypoints(self, states: torch.Tensor, plans: list[PlanResult]) -> torch.Tensor:
+        """``select_waypoint`` for many episodes at once: ``(B, dim S)``, B plans -> ``(B, dim G)``
+        (a planner may answer them in one batched pass; this default asks one at a time)."""
+        return torch.stack([self.select_waypoint(s, p) for s, p in zip(states, plans)])
+
     # shared checks --------------------------------------------------------------------------
     def _check_query(self, start: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.context is None:

@@ -166,10 +166,13 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
 
     for t in range(max_steps):
         s = td.get(keys.OBS)
-        for b in torch.nonzero(need & ~done & ~handed).reshape(-1).tolist():
-            plan = plans[b]
-            w = planner.select_waypoint(s[b], plan) if planner.closed_loop else plan.waypoints[min(idx[b], len(plan.waypoints) - 1)]
-            target[b] = sub.to_layer_goal(m, w)
+        bs = torch.nonzero(need & ~done & ~handed).reshape(-1).tolist()
+        if bs:  # the next waypoints of the episodes that need one (a closed-loop planner: one batched call)
+            if planner.closed_loop:
+                ws = planner.select_waypoints(s[bs], [plans[b] for b in bs])
+            else:
+                ws = torch.stack([plans[b].waypoints[min(idx[b], len(plans[b].waypoints) - 1)] for b in bs])
+            target[bs] = sub.to_layer_goal(m, ws).to(target.dtype)
         restart = need & (fresh | reset_on_waypoint)
         init = td.get(keys.IS_INIT)
         if whole is not None and bool(handed.any()):

@@ -28,6 +28,8 @@ from envs.spaces import reached
 from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
 from planners.distance import LearnedDistance
 
+_PAIRS_PER_PASS = 4096  # closed-loop waypoint choice: (state, node) pairs per batched pass
+
 
 class BufferPRM(Planner):
     name = "prm"
@@ -217,6 +219,34 @@ class BufferPRM(Planner):
                 raise RuntimeError("roadmap path broken")
             out.append(j)
         return out[::-1]
+
+    def select_waypoints(self, states: torch.Tensor, plans: list[PlanResult]) -> torch.Tensor:
+        """``select_waypoint`` for B episodes, batched over (state, node) pairs: groups of episodes of
+        up to ``_PAIRS_PER_PASS`` pairs a pass (bigger passes were slower here), one at a time for one."""
+        if len(plans) == 1:
+            return self.select_waypoint(states[0], plans[0]).unsqueeze(0)
+        n = self._roadmap["nodes"].shape[0] if self._roadmap is not None and self._roadmap.get("sp") is not None else 1
+        per = max(1, _PAIRS_PER_PASS // n)
+        if len(plans) > per:
+            return torch.cat([self.select_waypoints(states[i : i + per], plans[i : i + per]) for i in range(0, len(plans), per)])
+        rm, L = self._roadmap, self.layer
+        goals = torch.stack([p.query["goal"] for p in plans])
+        live = [k for k, p in enumerate(plans) if p.query.get("to_goal") is not None]
+        out = goals.clone()  # no roadmap yet, or the goal in reach: the goal
+        if not live:
+            return out
+        agent, targets = self.context.agent, self._targets(rm["nodes"])
+        st, gl = states[live], goals[live]
+        d_goal = self._steps(self.dist(L, st, self._targets(gl)))
+        d = self._masked(self._steps(self.dist.pairwise(L, st, targets)))  # (b, N)
+        here = reached(agent.achieved(L, st).unsqueeze(1), targets.unsqueeze(0), agent.goal_threshold(L))
+        d = torch.where(here, torch.full_like(d, float("inf")), d)
+        total = d + torch.stack([plans[k].query["to_goal"] for k in live])
+        j = torch.argmin(total, dim=-1)
+        first = torch.stack([plans[k].waypoints[0] for k in live])
+        best = torch.where(torch.isfinite(total.gather(1, j.unsqueeze(1))), rm["nodes"][j], first)
+        out[live] = torch.where((d_goal < self.max_dist).unsqueeze(-1), gl, best)
+        return out
 
     def select_waypoint(self, state: torch.Tensor, plan: PlanResult) -> torch.Tensor:
         """Closed-loop choice from ``state``: the goal if in reach, else the node in reach that

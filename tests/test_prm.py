@@ -150,3 +150,21 @@ def test_a_sparsified_roadmap_keeps_the_direction_of_an_asymmetric_critic():
         W[i, i] = 0.0
     want = shortest_path(W, method="D", directed=True)
     assert torch.allclose(rm["sp"].double(), torch.as_tensor(want), atol=1e-4)
+
+
+def test_batched_waypoint_choice_matches_one_at_a_time():
+    """``select_waypoints`` over many episodes picks what ``select_waypoint`` picks for each: the goal
+    when in reach, the best node in reach otherwise, and with no roadmap yet the goal."""
+    env, agent, prm = _oracle_prm()
+    prm.prepare(torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(4)
+    starts, goals = env.sample_free(12, g), env.sample_free(12, g)
+    plans = [prm.solve(s, q, budget=Budget(max_time=None, max_iterations=5), rng=torch.Generator()) for s, q in zip(starts, goals)]
+    nodes = prm._roadmap["nodes"]
+    states = torch.cat([env.sample_free(10, g), nodes[:2]])  # two of them standing on a node: never picked again
+    batched = prm.select_waypoints(states, plans)
+    single = torch.stack([prm.select_waypoint(s, p) for s, p in zip(states, plans)])
+    assert torch.allclose(batched, single)
+    assert torch.allclose(prm.select_waypoints(goals.clone(), plans), goals)  # standing at its goal: the goal itself
+    assert len({tuple(w) for w in batched.tolist()}) > 3  # not one answer for all
+    assert not torch.equal(batched[10], nodes[0]) and not torch.equal(batched[11], nodes[1])
