@@ -385,7 +385,7 @@ class HACRRT(Planner):
         sp = self.context.spaces
         if bool(((q.tree.nodes - node).abs().amax(-1) < 1e-4).any()):
             return  # already in the tree
-        if self._support is not None and float((self._support - node).norm(dim=-1).min()) > self.support_radius:
+        if self._off_support(node):
             q.rejected.append(node)  # nowhere near where the agent has been (e.g. pressed against a wall)
             return
         state = sp.f_goal_to_state(node)
@@ -396,6 +396,10 @@ class HACRRT(Planner):
             self._rewire(q.tree, j)
         if bool(reached(node, q.goal, sp.goal_threshold)):
             q.found = j
+
+    def _off_support(self, node: torch.Tensor) -> bool:
+        """``support_radius``: ``node`` lies farther than it from every place the agent has been."""
+        return self._support is not None and float((self._support - node).norm(dim=-1).min()) > self.support_radius
 
     def _best_parent(self, tree: Tree, state, node, parent, edge_cost) -> tuple[int, float]:
         """RRT*: among the nodes that reach ``node`` (layer 0's unscaled check), the cheapest parent."""

@@ -92,7 +92,8 @@ class HACRRTConnect(HACRRT):
         target = q.tree.nodes[-1]
         # a random point instead when asked to, or when the last try toward this same newest node added nothing
         # (the same node and target would give the same proposal again)
-        if float(torch.rand((), generator=q.rng)) < self.random_goal_prob or q.failed_target == len(q.tree):
+        toward_newest = not (float(torch.rand((), generator=q.rng)) < self.random_goal_prob or q.failed_target == len(q.tree))
+        if not toward_newest:
             box = sp.goal
             target = box.low + torch.rand(box.dim, generator=q.rng).to(box.low.device) * (box.high - box.low)
         g_m = self._goals(m, target.unsqueeze(0))[0]
@@ -100,19 +101,15 @@ class HACRRTConnect(HACRRT):
         b = int(torch.argmin(d))
         v, frac, gap = self._propose(m, gt.states[b], g_m, a[b])
         x = sp.f_subgoal_to_goal(v)
-        toward_newest = torch.equal(target, q.tree.nodes[-1])
-        if frac * gap <= 1e-6 or bool(((gt.nodes - x).abs().amax(-1) < 1e-4).any()):
-            q.failed_target = len(q.tree) if toward_newest else q.failed_target
-            return
-        if self._support is not None and float((self._support - x).norm(dim=-1).min()) > self.support_radius:
-            q.failed_target = len(q.tree) if toward_newest else q.failed_target
-            return
         xs = sp.f_goal_to_state(x)
+        fresh = frac * gap > 1e-6 and not bool(((gt.nodes - x).abs().amax(-1) < 1e-4).any()) and not self._off_support(x)
         thr = self.thresholds[m - 1] * (frac if self.scale_threshold else 1.0)
-        back = float(self._reaches(xs.unsqueeze(0), gt.nodes[b : b + 1])[0, 0])  # x -> b: the direction the agent walks
-        if back >= thr:
-            q.rejected.append(x)
-            q.failed_target = len(q.tree) if toward_newest else q.failed_target
+        back = float(self._reaches(xs.unsqueeze(0), gt.nodes[b : b + 1])[0, 0]) if fresh else float("inf")  # x -> b
+        if back >= thr:  # nothing new, off support, or the check (in the direction the agent walks) turned it down
+            if fresh:
+                q.rejected.append(x)
+            if toward_newest:
+                q.failed_target = len(q.tree)
             return
         k = gt.add(x, xs, b, back)
         d_in = self._reaches(q.tree.states, gt.nodes[k : k + 1])[:, 0]  # every start-tree node -> x
