@@ -18,8 +18,15 @@ train:
   total_steps: 200_000       # env steps (FourRooms reaches 90% test success at 52k-72k, 34-51 s on 2 cores)
   num_envs: 8                # parallel envs in the batched env (FourRooms: 8 with 100 updates reached 90% in 56k-88k env steps;
                              # 64 with 300 took 328k-376k: fewer envs means more updates per env step)
-  collector: async           # async: a worker process collects while this one updates (faster on 2+ cores); sync: in this process, bit-reproducible
-  collector_workers: 1       # async: worker processes, each with num_envs / N of the envs (helps when the physics, not the updates, limits)
+  collector: async           # async: a worker process collects while this one updates (faster on 2+ cores); sync: in this process,
+                             # bit-reproducible; ray: TorchRL's RayCollector, the workers as Ray actors (this machine or a cluster: train.ray)
+  collector_workers: 1       # async / ray: workers, each with num_envs / N of the envs (helps when the physics, not the updates, limits)
+  ray:                       # train.collector=ray
+    address: null            # null: start Ray on this machine (or join the cluster RAY_ADDRESS names); auto | ray://head:10001: a cluster
+    num_cpus: null           # a local instance's CPUs (null: all of this machine's)
+    cpus_per_worker: 1       # each collector actor's Ray resources
+    memory_per_worker_gb: 2
+    log_to_driver: false     # the actors' stdout / stderr in this process's
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 100     # gradient steps per layer after each batch (or a list, one per layer): 0.1 per env step here

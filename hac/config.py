@@ -176,15 +176,30 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
              f"train.steps_per_batch must be null or an integer >= 1, got {t.steps_per_batch!r}")
     _require(t.stop_success is None or 0 < t.stop_success <= 1, f"train.stop_success must be null or in (0, 1], got {t.stop_success!r}")
     _require(t.max_wall_time is None or t.max_wall_time > 0, f"train.max_wall_time must be null or > 0 seconds, got {t.max_wall_time!r}")
-    _require(t.collector in ("sync", "async"), f"train.collector must be sync or async, got {t.collector!r}")
+    _require(t.collector in ("sync", "async", "ray"), f"train.collector must be sync, async or ray, got {t.collector!r}")
     w = t.get("collector_workers", 1)
     _require(_is_int(w) and w >= 1, f"train.collector_workers must be an integer >= 1, got {w!r}")
-    _require(w == 1 or t.collector == "async",
-             f"train.collector_workers={w} needs train.collector=async (the sync collector runs in this process)")
+    _require(w == 1 or t.collector != "sync",
+             f"train.collector_workers={w} needs train.collector=async or ray (the sync collector runs in this process)")
+    if t.collector == "ray":
+        _check_ray(t.get("ray"))
     _require(t.num_envs % w == 0, f"train.num_envs ({t.num_envs}) must be a multiple of train.collector_workers ({w})")
     _require(t.evaluator in ("inline", "async"), f"train.evaluator must be inline or async, got {t.evaluator!r}")
     _require(isinstance(t.stacked_updates, bool), f"train.stacked_updates must be true or false, got {t.stacked_updates!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
+
+
+def _check_ray(r) -> None:
+    """``train.ray`` (read by ``hac.factory.ray_options``), checked before Ray starts."""
+    _require(r is not None, "train.collector=ray needs a train.ray block (address, num_cpus, cpus_per_worker, ...): see conf/train.yaml")
+    a = r.get("address")
+    _require(a is None or (isinstance(a, str) and a != ""),
+             f"train.ray.address must be null (a Ray instance on this machine), 'auto' or 'ray://host:port', got {a!r}")
+    n = r.get("num_cpus")
+    _require(n is None or (_is_int(n) and n >= 1), f"train.ray.num_cpus must be null (all of this machine's) or an integer >= 1, got {n!r}")
+    for name in ("cpus_per_worker", "memory_per_worker_gb"):
+        v = r.get(name)
+        _require(_is_number(v) and v > 0, f"train.ray.{name} must be a number > 0, got {v!r}")
 
 
 PLANNER_NAMES = ("vanilla", "rrt", "rrt_connect", "prm")  # ``planners.PLANNERS`` (checked there too)

@@ -6,6 +6,7 @@ and build from those; worker processes get the specs.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import torch
@@ -16,8 +17,7 @@ from hac.agent import HACAgent
 from hac.errors import ConfigError
 from hac.loss import LossConfig
 from hac.policy import Exploration, HierarchicalPolicy
-from hac.specs import ActingSpec, AgentSpec, acting, with_policy_state
-from hac.training import Collection
+from hac.specs import ActingSpec, AgentSpec, acting
 from hac.transitions import HindsightGoals
 
 
@@ -28,11 +28,11 @@ def episode_limit(cfg: DictConfig) -> int:
 
 def updates_per_layer(cfg: DictConfig) -> list[int]:
     """``train.updates_per_batch`` as one count per layer (an int applies to every layer), per batch
-    the trainer receives: with N async collector workers a batch holds 1/N of the frames, and gets
+    the trainer receives: with N async or ray collector workers a batch holds 1/N of the frames, and gets
     1/N of the updates (rounded up), so the updates per env step stay the same."""
     u = cfg.train.updates_per_batch
     per_layer = [int(u)] * int(cfg.layers) if isinstance(u, int) else [int(x) for x in u]
-    workers = int(cfg.train.get("collector_workers", 1)) if cfg.train.collector == "async" else 1
+    workers = int(cfg.train.get("collector_workers", 1)) if cfg.train.collector in ("async", "ray") else 1
     return [-(-x // workers) for x in per_layer]
 
 
@@ -57,9 +57,14 @@ def agent_spec(cfg: DictConfig) -> AgentSpec:
         device=str(cfg.device))
 
 
-def acting_spec(cfg: DictConfig) -> ActingSpec:
-    """What a worker process acts with (``hac.specs.acting``)."""
-    return ActingSpec(env_spec(cfg), agent_spec(cfg), int(cfg.num_threads))
+def acting_spec(cfg: DictConfig, device: str | None = None) -> ActingSpec:
+    """What a worker process acts with (``hac.specs.acting``); ``device``: another than the run's
+    (the collector workers act on the CPU whatever device the trainer updates on)."""
+    spec = ActingSpec(env_spec(cfg), agent_spec(cfg), int(cfg.num_threads))
+    if device is None or device == spec.agent.device:
+        return spec
+    return dataclasses.replace(spec, env=dataclasses.replace(spec.env, device=device),
+                               agent=dataclasses.replace(spec.agent, device=device))
 
 
 def make_env(cfg: DictConfig, num_envs: int, seed: int, test: bool = False):
@@ -101,67 +106,50 @@ def make_hindsight_goals(cfg: DictConfig) -> HindsightGoals:
 
 
 def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, frames_per_batch: int):
-    """``start_step -> hac.training.Collection`` (the collector, whether it is remote, how to close it)
-    for ``train.collector``.
+    """``start_step -> hac.training.Collection`` (the collector, how to push new weights to it, how
+    to close it) for ``train.collector`` (the builders: ``hac.collectors``).
 
     ``sync``: TorchRL's ``Collector`` over ``env`` in this process, with ``policy`` itself (runs are
-    bit-reproducible and resume bit-identically). ``async``: a ``MultiAsyncCollector`` whose one
-    worker process builds its own env and acting copy of the hierarchy from an ``ActingSpec``, steps them
+    bit-reproducible and resume bit-identically). ``async``: a ``MultiAsyncCollector`` whose worker
+    process builds its own env and acting copy of the hierarchy from an ``ActingSpec``, steps them
     while this process runs the updates, and receives the new weights through shared memory after
-    each batch (``update_policy_weights_``). HAC is off-policy: the data is at most one batch stale.
-    ``train.collector_workers`` = N > 1 splits the envs over N such workers (each yields its own
-    batches of ``num_envs / N`` envs, so a batch is ``frames_per_batch / N`` frames), for when the
-    physics, not this process's updates, is what limits a run (on 2 cores the ant's updates are).
-    The worker's env and exploration streams are seeded from ``seed`` and the start step (a resumed
-    run draws new ones), so async runs depend on timing and are not bit-reproducible.
+    each batch. ``ray``: TorchRL's ``RayCollector``, the same workers as Ray actors, on this machine
+    or a cluster (``train.ray``). HAC is off-policy: the data is at most a batch or so stale.
+    ``train.collector_workers`` = N > 1 (async, ray) splits the envs over N workers (each yields its
+    own batches of ``num_envs / N`` envs, so a batch is ``frames_per_batch / N`` frames), for when
+    the physics, not this process's updates, is what limits a run (on 2 cores the ant's updates are).
+    The workers' env and exploration streams are seeded from ``seed`` and the start step (a resumed
+    run draws new ones), so async and ray runs depend on timing and are not bit-reproducible.
+    The workers act on the CPU (``device`` is the trainer's: updates, critics, planners).
     """
+    from hac import collectors
+
     kind, workers = cfg.train.collector, int(cfg.train.get("collector_workers", 1))
     if kind == "sync":
-        def make_sync(start_step: int):
-            from torchrl.collectors import Collector
+        return lambda start_step: collectors.sync_collection(env, policy, frames_per_batch)
+    if kind not in ("async", "ray"):
+        raise ValueError(f"train.collector must be 'sync', 'async' or 'ray', got {kind!r}")
+    spec, seed = acting_spec(cfg, device="cpu"), int(cfg.seed)  # the closure holds these, not the config
+    per_worker, frames = env.batch_size.numel() // workers, frames_per_batch // workers
+    ray_args = ray_options(cfg) if kind == "ray" else None
 
-            collector = Collector(with_policy_state(env, policy), policy, frames_per_batch=frames_per_batch, total_frames=-1,
-                                  reset_at_each_iter=True, auto_register_policy_transforms=False)
-            return Collection(collector, remote=False, close=collector.shutdown)
-        return make_sync
-    if kind != "async":
-        raise ValueError(f"train.collector must be 'sync' or 'async', got {kind!r}")
-    spec, seed = acting_spec(cfg), int(cfg.seed)  # the closure holds these, not the config
-
-    def make_async(start_step: int):
-        from torchrl.collectors import MultiAsyncCollector
-        from torchrl.weight_update import SharedMemWeightSyncScheme
-
+    def make(start_step: int):
         seeds = [seed + 1_000 + int(start_step) + 100_003 * w for w in range(workers)]
-        scheme = SharedMemWeightSyncScheme(atomic=True)
-        try:
-            collector = MultiAsyncCollector(
-                [functools.partial(_worker_env, spec, env.batch_size.numel() // workers, s) for s in seeds], policy=policy,
-                policy_factory=[functools.partial(_worker_policy, spec, s) for s in seeds],
-                weight_sync_schemes={"policy": scheme}, frames_per_batch=frames_per_batch // workers, total_frames=-1,
-                reset_at_each_iter=True, num_threads=spec.num_threads)
-        except BaseException:  # e.g. Ctrl-C while the worker starts
-            scheme.shutdown()
-            raise
-
-        def close() -> None:  # the scheme after the collector: left to garbage collection at exit, its
-            try:                # shutdown starts a queue thread that never starts and the process hangs
-                collector.shutdown()
-            finally:
-                scheme.shutdown()
-
-        return Collection(collector, remote=True, close=close)
-    return make_async
+        if ray_args is None:
+            return collectors.async_collection(spec, policy, seeds, per_worker, frames)
+        return collectors.ray_collection(spec, policy, seeds, per_worker, frames, **ray_args)
+    return make
 
 
-def _worker_policy(spec: ActingSpec, seed: int) -> HierarchicalPolicy:
-    """The async collector worker's acting hierarchy."""
-    return acting(spec, 1, seed)[1]
-
-
-def _worker_env(spec: ActingSpec, num_envs: int, seed: int):
-    """The async collector worker's batched env, carrying the policy state."""
-    return acting(spec, num_envs, seed)[0]
+def ray_options(cfg: DictConfig) -> dict:
+    """``train.ray``: ``ray.init``'s arguments (``address`` null: a local instance, or the cluster
+    ``RAY_ADDRESS`` names) and each collector actor's resources."""
+    r = cfg.train.ray
+    init = {"address": r.address, "include_dashboard": False, "log_to_driver": bool(r.log_to_driver)}
+    if r.address is None and r.num_cpus is not None:
+        init["num_cpus"] = int(r.num_cpus)  # a local instance's CPUs (null: all this machine's)
+    resources = {"num_cpus": float(r.cpus_per_worker), "num_gpus": 0, "memory": int(float(r.memory_per_worker_gb) * 2**30)}
+    return {"init": init, "worker_resources": resources}
 
 
 def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, record: int = 0):

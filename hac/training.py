@@ -28,13 +28,19 @@ class CurvePoint(NamedTuple):
 
 
 class Collection(NamedTuple):
-    """What ``make_collector(start_step)`` returns: the TorchRL collector to iterate; ``remote``: it
-    acts with a copy of the weights in worker processes (the trainer pushes new weights after each
-    update); ``close()`` shuts it and whatever it holds down."""
+    """What ``make_collector(start_step)`` returns (``hac.collectors``): the TorchRL collector to
+    iterate; ``push_weights()``: send the trainer's new weights to the copy the collector's workers
+    act with, called after each update (None: it acts with the trainer's policy itself); ``close()``
+    shuts it and whatever it holds down."""
 
     collector: Any
-    remote: bool
+    push_weights: Callable[[], None] | None
     close: Callable[[], None]
+
+    @property
+    def remote(self) -> bool:
+        """The collector acts with a copy of the weights, elsewhere (worker processes, Ray actors)."""
+        return self.push_weights is not None
 
 
 class TrainResult(NamedTuple):
@@ -103,7 +109,7 @@ class Trainer:
     The loop (``_run``) is the paper's story: collect a batch with the hierarchy, write each layer's
     transitions, update, send the new weights to a remote collector; the rest happens between
     batches (``_between_batches``: timing, metrics, viz, tests, checkpoints). ``make_collector(start_step)``
-    returns a ``Collection`` (``hac.factory.make_collector_factory``); ``tracker`` (MLflow or
+    returns a ``Collection`` (``hac.collectors``, chosen by ``hac.factory.make_collector_factory``); ``tracker`` (MLflow or
     nothing) and ``viz`` (a Rerun recording or None) are the run's two observers.
     """
 
@@ -257,7 +263,7 @@ class Trainer:
                 self.env_steps += frames.numel()
                 metrics = self._update() if self.env_steps >= self.schedule.learning_starts else {}
                 if collection.remote and metrics:
-                    collection.collector.update_policy_weights_()
+                    collection.push_weights()
                 self._between_batches(frames.numel(), t_collect, metrics, bar)
                 if self._done():
                     break

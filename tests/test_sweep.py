@@ -13,10 +13,10 @@ from omegaconf import OmegaConf
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _multirun(script, args, tmp_path, name, rc=0):
+def _multirun(script, args, tmp_path, name, rc=0, launcher=("hydra.launcher.n_jobs=2",)):
     uri = f"sqlite:///{tmp_path / (name + '.db')}"
     sweep_dir = tmp_path / name
-    cmd = [sys.executable, script, "-m", *args, "hydra.launcher.n_jobs=2", f"logger.tracking_uri={uri}", f"hydra.sweep.dir={sweep_dir}"]
+    cmd = [sys.executable, script, "-m", *args, *launcher, f"logger.tracking_uri={uri}", f"hydra.sweep.dir={sweep_dir}"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == rc, out.stdout[-3000:] + out.stderr[-3000:]  # 1: a job failed
@@ -86,6 +86,27 @@ def test_a_training_job_with_a_bad_value_gets_a_failed_run_and_the_sweep_exits_1
     assert parent.info.status == "FAILED"
     md = (sweep_dir / "sweep_table.md").read_text()
     assert md.count("| FAILED |") == 1 and md.count("| FINISHED |") == 1
+
+
+LAUNCHERS = {  # hydra/launcher=... as a user runs it on one machine: the jobs really run
+    "submitit_local": ("submitit", ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"]),
+    "ray": ("ray", ["hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
+                    "+hydra.launcher.ray.init.include_dashboard=false"]),
+}
+
+
+@pytest.mark.parametrize("launcher", sorted(LAUNCHERS))
+def test_a_training_sweep_runs_under_the_launcher_with_child_runs_in_mlflow(launcher, tmp_path):
+    package, args = LAUNCHERS[launcher]
+    pytest.importorskip(package, reason=f"hydra/launcher={launcher} needs {package} (pip install -e '.[cluster]')")
+    train = ["debug=ci", "seed=0,1", "train.total_steps=1000", "logger=mlflow", "logger.backend=mlflow"]
+    client, parent, children, sweep_dir, out = _multirun("train.py", train, tmp_path, launcher, launcher=args)
+    assert sorted(c.data.tags["sweep.seed"] for c in children) == ["0", "1"]
+    assert all(c.info.status == "FINISHED" for c in children) and parent.info.status == "FINISHED"
+    for c in children:  # each job trained, tested and checkpointed in its own folder
+        assert c.data.metrics["test/success"] >= 0
+        assert (sweep_dir / c.data.tags["sweep.seed"] / "checkpoints" / "last.pt").exists()
+    assert "| 0 |" in (sweep_dir / "sweep_table.md").read_text()
 
 
 @pytest.mark.parametrize("config", ["train", "evaluate"])

@@ -1,0 +1,83 @@
+"""train.collector=ray: TorchRL's RayCollector on a local Ray instance, two actors acting with the
+trainer's weights; a tiny training over them finishes and checkpoints."""
+
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from analysis.train_run import train_from_config
+from envs import keys
+from hac.checkpoint import load_checkpoint
+from hac.factory import make_agent, make_collector_factory, make_env, make_policy
+
+QUIET = ["debug=ci", "layers=2", "train.num_envs=4", "train.steps_per_batch=10", "train.collector=ray",
+         "train.collector_workers=2", "agent.exploration.random_prob=0", "agent.exploration.noise=0",
+         "agent.exploration.lambda_test=0"]
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance for the module (its start costs ~5 s); the collectors join it."""
+    ray = pytest.importorskip("ray", reason="train.collector=ray needs the ray package (pip install ray)")
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    except Exception as e:  # noqa: BLE001 - whatever stops Ray from starting on this machine
+        pytest.skip(f"a local Ray instance cannot start here: {e}")
+    yield ray
+    ray.shutdown()
+
+
+def _cfg(conf_dir, extra=()):
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        return compose("train", overrides=[*QUIET, *extra])
+
+
+def _frames_per_worker(collector) -> list[int]:
+    stats = collector.stats(workers="per_worker")
+    return [stats[f"worker_{w}/frames"] for w in range(stats["workers"])]
+
+
+def test_two_ray_workers_split_the_envs_and_both_act_with_pushed_weights(conf_dir, local_ray):
+    cfg = _cfg(conf_dir)
+    env = make_env(cfg, 4, 0)
+    agent = make_agent(cfg, env.spaces, 0)
+    collection = make_collector_factory(cfg, env, make_policy(cfg, agent, 0), 40)(0)
+    assert collection.remote
+    collector = collection.collector
+    try:
+        batches = iter(collector)
+        first = [next(batches) for _ in range(4)]
+        assert all(b.shape == (2, 10) for b in first)  # each actor: half the envs, half the frames
+        starts = {tuple(b[keys.OBS][:, 0].flatten().tolist()) for b in first}
+        assert len(starts) == 4  # two actors seeded apart, each batch from fresh resets
+        assert not any(torch.allclose(b[keys.ACTION], torch.tensor(0.5)) for b in first)
+        net = agent.layers[0].actor.net  # layer 0 outputs exactly tanh(b) once its last layer is zeroed
+        with torch.no_grad():
+            net.weights[-1].zero_()
+            net.biases[-1].fill_(math.atanh(0.5))
+        collection.push_weights()
+        for _ in range(4):  # at most one batch per actor in flight when the weights were put
+            next(batches)
+        before = _frames_per_worker(collector)
+        for _ in range(8):
+            after = next(batches)
+            torch.testing.assert_close(after[keys.ACTION], torch.full_like(after[keys.ACTION], 0.5))
+        grown = [b - a for a, b in zip(before, _frames_per_worker(collector))]
+        assert all(g >= 3 * 20 for g in grown), grown  # both actors made batches in the window checked
+    finally:
+        collection.close()
+
+
+def test_ray_training_runs_keeps_the_updates_per_env_step_and_checkpoints(conf_dir, local_ray, tmp_path):
+    # 4 envs x 10 steps a batch over 2 actors: 20 frames a batch, ceil(5 / 2) = 3 updates each
+    cfg = _cfg(conf_dir, ["train.total_steps=400", "train.learning_starts=100", "train.eval_every=400",
+                          "train.eval_episodes=2"])
+    res = train_from_config(cfg, tmp_path)
+    assert res.env_steps == 400
+    state = load_checkpoint(res.last_checkpoint)
+    batches_updated = 400 // 20 - 100 // 20 + 1
+    assert [o["n_updates"] for o in state["optim"]] == [3 * batches_updated] * 2
+    assert state["config"]["train"]["collector"] == "ray"
+    assert local_ray.is_initialized()  # the collector joined this instance and left it running
