@@ -30,6 +30,11 @@ class HACAgent(nn.Module):
     def k(self) -> int:
         return len(self.layers)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the layers' networks and replay buffers live (``device`` in the config)."""
+        return self.layers[0].actor.a_c.device
+
     def goal_in_g(self, i: int) -> bool:
         """Whether layer i's goals are in G (the top layer's) rather than V."""
         return i == self.k - 1 and self.top_goal_space == "goal"

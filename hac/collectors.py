@@ -18,6 +18,9 @@ from hac.policy import HierarchicalPolicy
 from hac.specs import ActingSpec, acting, with_policy_state
 from hac.training import Collection
 
+# RayCollector warns at its first batch that its own weight sync was never started: ours (push_weights) was
+warnings.filterwarnings("ignore", message="RayCollector iteration started before weight synchronization", category=UserWarning)
+
 
 def sync_collection(env, policy: HierarchicalPolicy, frames_per_batch: int) -> Collection:
     """TorchRL's ``Collector`` over ``env`` in this process, with ``policy`` itself (bit-reproducible)."""

@@ -258,6 +258,7 @@ class Trainer:
             collection = self._start()
             for frames in collection.collector:
                 t_collect = time.perf_counter() - self._t_last
+                frames = frames.to(self.agent.device)  # one copy a batch: remote workers act on the CPU
                 for i in range(self.agent.k):  # hindsight action / goal and subgoal-testing transitions
                     self.agent.layers[i].add(layer_transitions(frames, i, self.agent, self.her, self.generators.get("her")))
                 self.env_steps += frames.numel()

@@ -55,6 +55,23 @@ def test_short_training_beats_the_untrained_agent(conf_dir, tmp_path, agent):
     assert gained and corr_after[0] >= 0.6, (corr_before, corr_after)
 
 
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here: the CPU tests run the same code")
+
+
+@CUDA
+@pytest.mark.parametrize("collector", ["sync", "async"])
+def test_short_training_learns_on_cuda(conf_dir, tmp_path, collector):
+    """device=cuda: updates, critics and buffers on the GPU (the sync collector's env too; the async
+    worker acts on the CPU and its batches are copied over once each)."""
+    cfg = _cfg(conf_dir, ["env=two_rooms", "layers=2", "agent.H=4", "seed=0", "train.total_steps=8000", "device=cuda",
+                          "train.num_envs=8", "train.learning_starts=1000", "train.updates_per_batch=60",
+                          "train.eval_every=2000", "agent.batch_size=128", f"train.collector={collector}",
+                          "train.evaluator=inline"])
+    res = train_from_config(cfg, tmp_path)
+    assert res.best_success >= 0.6, res.curve
+    assert res.env_steps >= 8000
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
 def test_four_rooms_three_layers_learns(conf_dir, tmp_path, seed):
