@@ -138,7 +138,7 @@ def _serve(build, starts, goals, max_steps, record, num_threads, requests, repli
         policy, env = build()
         while (request := requests.get()) is not None:
             tag, blob = request
-            policy.agent.load_state_dict(torch.load(io.BytesIO(blob), weights_only=True))
+            policy.agent.load_state_dict(torch.load(io.BytesIO(blob), map_location=policy.agent.device, weights_only=True))
             replies.put((tag, run_test_episodes(policy, env, starts, goals, max_steps, record)))
     except Exception:  # reported to the trainer, which raises it
         import traceback

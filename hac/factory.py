@@ -154,7 +154,8 @@ def ray_options(cfg: DictConfig) -> dict:
 
 def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, record: int = 0):
     """``train.evaluator``: ``inline`` -> None (test runs in the trainer, between batches); ``async``
-    -> an ``AsyncEvaluator`` whose process builds its own test envs and hierarchy from an ``ActingSpec``."""
+    -> an ``AsyncEvaluator`` whose process builds its own test envs and hierarchy from an ``ActingSpec``
+    (on the CPU, like the collector workers, whatever ``device`` the trainer uses)."""
     kind = cfg.train.evaluator
     if kind == "inline":
         return None
@@ -162,7 +163,7 @@ def make_evaluator(cfg: DictConfig, starts: torch.Tensor, goals: torch.Tensor, r
         raise ValueError(f"train.evaluator must be 'inline' or 'async', got {kind!r}")
     from hac.evaluator import AsyncEvaluator
 
-    build = functools.partial(evaluator_setup, acting_spec(cfg), int(starts.shape[0]), int(cfg.seed) + 7)
+    build = functools.partial(evaluator_setup, acting_spec(cfg, device="cpu"), int(starts.shape[0]), int(cfg.seed) + 7)
     return AsyncEvaluator(build, starts.cpu(), goals.cpu(), episode_limit(cfg), record, num_threads=int(cfg.num_threads))
 
 

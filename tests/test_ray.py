@@ -1,17 +1,20 @@
 """train.collector=ray: TorchRL's RayCollector on a local Ray instance, two actors acting with the
-trainer's weights; a tiny training over them finishes and checkpoints."""
+trainer's weights; a tiny training joined to that instance by its address finishes and checkpoints."""
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from analysis.train_run import train_from_config
 from envs import keys
 from hac.checkpoint import load_checkpoint
 from hac.factory import make_agent, make_collector_factory, make_env, make_policy
 
+ROOT = Path(__file__).resolve().parents[1]
 QUIET = ["debug=ci", "layers=2", "train.num_envs=4", "train.steps_per_batch=10", "train.collector=ray",
          "train.collector_workers=2", "agent.exploration.random_prob=0", "agent.exploration.noise=0",
          "agent.exploration.lambda_test=0"]
@@ -70,14 +73,18 @@ def test_two_ray_workers_split_the_envs_and_both_act_with_pushed_weights(conf_di
         collection.close()
 
 
-def test_ray_training_runs_keeps_the_updates_per_env_step_and_checkpoints(conf_dir, local_ray, tmp_path):
-    # 4 envs x 10 steps a batch over 2 actors: 20 frames a batch, ceil(5 / 2) = 3 updates each
-    cfg = _cfg(conf_dir, ["train.total_steps=400", "train.learning_starts=100", "train.eval_every=400",
-                          "train.eval_episodes=2"])
-    res = train_from_config(cfg, tmp_path)
-    assert res.env_steps == 400
-    state = load_checkpoint(res.last_checkpoint)
+def test_a_ray_training_joins_an_existing_cluster_keeps_the_updates_per_env_step_and_checkpoints(local_ray, tmp_path):
+    """train.py in its own process, joined to this module's Ray instance by train.ray.address (as to a
+    cluster's head); 4 envs x 10 steps a batch over 2 actors: 20 frames a batch, ceil(5 / 2) = 3 updates each."""
+    address = local_ray.get_runtime_context().gcs_address
+    cmd = [sys.executable, "train.py", *QUIET, f"train.ray.address={address}", "train.total_steps=400",
+           "train.learning_starts=100", "train.eval_every=400", "train.eval_episodes=2", "logger=none",
+           f"hydra.run.dir={tmp_path}"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    state = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert state["counters"]["env_steps"] == 400
     batches_updated = 400 // 20 - 100 // 20 + 1
     assert [o["n_updates"] for o in state["optim"]] == [3 * batches_updated] * 2
     assert state["config"]["train"]["collector"] == "ray"
-    assert local_ray.is_initialized()  # the collector joined this instance and left it running
+    assert local_ray.is_initialized()  # the run left the cluster it joined running
