@@ -1,6 +1,6 @@
 """Benchmark (not CI): env steps/s of each collector (``train.collector`` x ``collector_workers``).
 
-    python bench/collect_speed.py [--batches 6] [--train-steps 45000] [--json bench/results/collect_speed.json] [overrides ...]
+    python bench/collect_speed.py [--batches 4] [--train-steps 45000] [--json bench/results/collect_speed.json] [overrides ...]
 
 Defaults to ``env=ant layers=3`` (16 ants). Two figures per setting, run one after another in this
 sitting: **collection alone** (the untrained hierarchy acting, no updates: what the collector can
@@ -71,7 +71,7 @@ def training(cfg_extra, kind: str, workers: int, total: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--batches", type=int, default=6)
+    ap.add_argument("--batches", type=int, default=4, help="batches timed per setting, after the first")
     ap.add_argument("--train-steps", type=int, default=45_000, help="env steps of each short training run (0: none)")
     ap.add_argument("--settings", nargs="*", default=["async:1", "ray:1", "ray:2"])
     ap.add_argument("--json", default=str(ROOT / "bench/results/collect_speed.json"))
@@ -94,7 +94,7 @@ def main() -> None:
             row["training"] = training(args.overrides, kind, int(workers), args.train_steps)
         print(json.dumps(row), flush=True)
         rows.append(row)
-    out = {"overrides": args.overrides, "rows": rows, "ray_start_s": ray_start,
+    out = {"overrides": args.overrides, "batches": args.batches, "train_steps": args.train_steps, "rows": rows, "ray_start_s": ray_start,
            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "torch": torch.__version__}}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1))

@@ -27,6 +27,7 @@ train:
     cpus_per_worker: 1       # each collector actor's Ray resources
     memory_per_worker_gb: 2
     log_to_driver: false     # the actors' stdout / stderr in this process's
+    runtime_env: null        # Ray's runtime_env for the actors (e.g. {working_dir: ., pip: [...]}) where the nodes lack this package
   steps_per_batch: null      # collector steps per env per batch; null: the episode limit
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 100     # gradient steps per layer after each batch (or a list, one per layer): 0.1 per env step here

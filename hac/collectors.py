@@ -44,7 +44,9 @@ def async_collection(spec: ActingSpec, policy: HierarchicalPolicy, seeds: Sequen
             [functools.partial(worker_env, spec, num_envs, s) for s in seeds], policy=policy,
             policy_factory=[functools.partial(worker_policy, spec, s) for s in seeds],
             weight_sync_schemes={"policy": scheme}, frames_per_batch=frames_per_batch, total_frames=-1,
-            reset_at_each_iter=True, num_threads=spec.num_threads)
+            reset_at_each_iter=True, num_threads=spec.num_threads,
+            # a trainer on the GPU: the scheme keeps a CPU copy of its weights for the CPU workers
+            policy_device=None if _device(policy).type == "cpu" else "cpu")
     except BaseException:  # e.g. Ctrl-C while the worker starts
         scheme.shutdown()
         raise
@@ -76,16 +78,20 @@ def ray_collection(spec: ActingSpec, policy: HierarchicalPolicy, seeds: Sequence
             [functools.partial(worker_env, spec, num_envs, s) for s in seeds],
             policy_factory=[functools.partial(worker_policy, spec, s) for s in seeds],
             frames_per_batch=frames_per_batch, total_frames=_ENDLESS, collector_class=Collector,
-            collector_kwargs={"auto_register_policy_transforms": False}, reset_at_each_iter=True,
+            collector_kwargs=[{"auto_register_policy_transforms": False} for _ in seeds],  # one dict each: TorchRL
+            reset_at_each_iter=True,                                                      # writes each its factory
             num_collectors=len(seeds), sync=False, ray_init_config=init, remote_configs=dict(worker_resources),
             weight_sync_schemes={})  # none: push_weights below goes through Ray's object store
     import ray
 
+    sent: list = []  # the last push's replies: a failed update raises at the next push, not silently
+
     try:
         def push_weights() -> None:
+            ray.get(sent)
             weights = ray.put(TensorDict.from_module(policy).data.cpu())  # one copy in the object store
-            for actor in collector.remote_collectors:  # each applies it after the batch it is collecting
-                actor.update_policy_weights_.remote(weights)
+            # each actor applies it after the batch it is collecting (its calls run in order)
+            sent[:] = [actor.update_policy_weights_.remote(weights) for actor in collector.remote_collectors]
 
         push_weights()  # the actors start from the trainer's weights, not their own fresh ones
     except BaseException:
@@ -95,6 +101,10 @@ def ray_collection(spec: ActingSpec, policy: HierarchicalPolicy, seeds: Sequence
 
 
 _ENDLESS = 2**62  # RayCollector stops at total_frames (its -1 is "none at all"): the trainer decides when to stop
+
+
+def _device(policy: HierarchicalPolicy):
+    return next(policy.parameters()).device
 
 
 def worker_policy(spec: ActingSpec, seed: int) -> HierarchicalPolicy:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -146,8 +147,10 @@ def ray_options(cfg: DictConfig) -> dict:
     ``RAY_ADDRESS`` names) and each collector actor's resources."""
     r = cfg.train.ray
     init = {"address": r.address, "include_dashboard": False, "log_to_driver": bool(r.log_to_driver)}
-    if r.address is None and r.num_cpus is not None:
+    if r.address is None and r.num_cpus is not None and not os.environ.get("RAY_ADDRESS"):
         init["num_cpus"] = int(r.num_cpus)  # a local instance's CPUs (null: all this machine's)
+    if r.get("runtime_env") is not None:  # e.g. {working_dir: ., pip: [...]}: what a cluster's nodes need
+        init["runtime_env"] = OmegaConf.to_container(r.runtime_env, resolve=True)
     resources = {"num_cpus": float(r.cpus_per_worker), "num_gpus": 0, "memory": int(float(r.memory_per_worker_gb) * 2**30)}
     return {"init": init, "worker_resources": resources}
 
