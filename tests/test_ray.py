@@ -50,7 +50,7 @@ def _constant_action(agent, value: float) -> None:
         net.biases[-1].fill_(math.atanh(value))
 
 
-def test_two_ray_workers_split_the_envs_and_both_act_with_pushed_weights(conf_dir, local_ray):
+def test_two_ray_workers_split_the_envs_own_their_seeds_and_act_with_pushed_weights(conf_dir, local_ray):
     cfg = _cfg(conf_dir)
     env = make_env(cfg, 4, 0)
     agent = make_agent(cfg, env.spaces, 0)
@@ -62,6 +62,8 @@ def test_two_ray_workers_split_the_envs_and_both_act_with_pushed_weights(conf_di
         batches = iter(collector)
         first = [next(batches) for _ in range(4)]
         assert all(b.shape == (2, 10) for b in first)  # each actor: half the envs, half the frames
+        generators = collector.get_distant_attr("_orig_policy.generator")  # TorchRL needs one kwargs dict per actor
+        assert len({g.initial_seed() for g in generators}) == 2  # for each to build its policy from its own seed
         starts = {tuple(b[keys.OBS][:, 0].flatten().tolist()) for b in first}
         assert len(starts) == 4  # two actors seeded apart, each batch from fresh resets
         for b in first:
@@ -76,21 +78,6 @@ def test_two_ray_workers_split_the_envs_and_both_act_with_pushed_weights(conf_di
             torch.testing.assert_close(after[keys.ACTION], torch.full_like(after[keys.ACTION], -0.25))
         grown = [b - a for a, b in zip(before, _frames_per_worker(collector))]
         assert all(g >= 2 * 20 for g in grown), grown  # both actors made batches in the window checked
-    finally:
-        collection.close()
-
-
-def test_ray_actors_build_their_policies_from_their_own_seeds(conf_dir, local_ray):
-    """Each actor's policy (its exploration stream) is built from its own seed: TorchRL gets one kwargs dict per actor."""
-    cfg = _cfg(conf_dir)
-    env = make_env(cfg, 4, 0)
-    agent = make_agent(cfg, env.spaces, 0)
-    collection = make_collector_factory(cfg, env, make_policy(cfg, agent, 0), 40)(0)
-    try:
-        batches = iter(collection.collector)
-        next(batches)
-        generators = collection.collector.get_distant_attr("_orig_policy.generator")
-        assert len({g.initial_seed() for g in generators}) == 2  # each actor's policy from its own seed
     finally:
         collection.close()
 
