@@ -140,6 +140,18 @@ class Planner:
     def solve(self, start: torch.Tensor, goal: torch.Tensor, *, budget: Budget, rng: torch.Generator) -> PlanResult:
         raise NotImplementedError
 
+    def solve_many(self, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget, rng: torch.Generator,
+                   each: Callable[[int, PlanResult], None] | None = None) -> list[PlanResult]:
+        """``solve`` for B queries ``(B, dim S), (B, dim G)``, each under ``budget``; ``each(b, plan)``
+        is called after query b's plan while the planner still holds what it built for it (its tree).
+        This default solves one at a time; a planner may batch them (the PRM: one roadmap, one pass)."""
+        plans = []
+        for b in range(starts.shape[0]):
+            plans.append(self.solve(starts[b], goals[b], budget=budget, rng=rng))
+            if each is not None:
+                each(b, plans[-1])
+        return plans
+
     def clear_query(self) -> None:
         """Forget the last query."""
 

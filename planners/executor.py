@@ -60,6 +60,9 @@ class Execution:
     plans: list[PlanResult] = field(default_factory=list)
 
 
+_FIRST_PLANS = 32  # queries per solve_many call for the first plans: batched, with a progress bar still moving
+
+
 def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
     """Length in G of the polyline ``start, waypoints...``."""
     pts = torch.cat([start_goal.reshape(1, -1), waypoints])
@@ -100,18 +103,26 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     starts, goals = starts.to(dev), goals.to(dev)
     solve_times: list[float] = []
 
-    def solve(b: int, start: torch.Tensor) -> PlanResult:
-        plan = planner.solve(start, goals[b], budget=budget, rng=rng)
+    def solved(b: int, plan: PlanResult) -> None:
         solve_times.append(plan.stats.wall_time)
         if on_plan is not None:
             on_plan(b, plan, planner)
+
+    def solve(b: int, start: torch.Tensor) -> PlanResult:
+        plan = planner.solve(start, goals[b], budget=budget, rng=rng)
+        solved(b, plan)
         return plan
 
     env.base_env.queue_reset(starts, goals)  # every episode starts where its pair says (the ant: standing at rest)
     td = env.reset()
     s0 = td.get(keys.OBS)  # the states the plans start from
-    plans = [solve(b, s0[b]) for b in tqdm(range(n), desc=f"planning ({planner.name})", unit="plan",
-                                               disable=not progress, dynamic_ncols=True)]
+    plans: list[PlanResult] = []  # the first plans, _FIRST_PLANS a call (a planner may batch them)
+    with tqdm(total=n, desc=f"planning ({planner.name})", unit="plan", disable=not progress, dynamic_ncols=True) as bar:
+        for b0 in range(0, n, _FIRST_PLANS):
+            b1 = min(n, b0 + _FIRST_PLANS)
+            plans += planner.solve_many(s0[b0:b1], goals[b0:b1], budget=budget, rng=rng,
+                                        each=lambda j, plan, b0=b0: solved(b0 + j, plan))
+            bar.update(b1 - b0)
     m = plans[0].layer
     if any(p.layer != m for p in plans):
         raise ValueError("all plans of one batch must be executed by the same layer")

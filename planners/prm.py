@@ -25,7 +25,7 @@ from scipy.sparse.csgraph import shortest_path
 
 from envs import keys
 from envs.spaces import reached
-from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
+from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, PlanStats, Status
 from planners.distance import LearnedDistance
 
 _PAIRS_PER_PASS = 4096  # closed-loop waypoint choice: (state, node) pairs per batched pass
@@ -171,28 +171,50 @@ class BufferPRM(Planner):
         return torch.where(d < self.max_dist, d, torch.full_like(d, float("inf")))
 
     def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
-        start, goal = self._check_query(start, goal)
+        return self.solve_many(torch.as_tensor(start).reshape(1, -1), torch.as_tensor(goal).reshape(1, -1),
+                               budget=budget, rng=rng)[0]
+
+    def solve_many(self, starts, goals, *, budget: Budget, rng: torch.Generator, each=None) -> list[PlanResult]:
+        """B queries against one roadmap: one batched pass for every start -> node, node -> goal and
+        start -> goal distance, then each query's shortest path. A solve's wall time and evaluations
+        are the batch's, shared equally."""
+        queries = [self._check_query(s, g) for s, g in zip(starts, goals)]
         t0 = time.perf_counter()
         self.dist.reset_stats()
         clock = BudgetClock(budget)
-        stats = self.dist.stats
         if not self._build(clock, rng):  # the budget ended first: no plan yet, the roadmap waits half-built
-            rm = self._roadmap
+            rm, stats = self._roadmap, self.dist.stats
             stats.iterations, stats.nodes = clock.iterations, len(rm["kept"]) if "kept" in rm else rm["rows"]
             stats.wall_time = time.perf_counter() - t0
-            return PlanResult(Status.FAILED, goal.unsqueeze(0), self.layer, float("inf"), stats, {"goal": goal, "to_goal": None})
-        clock.tick()  # the query itself
-        rm = self._roadmap
-        L = self.layer
-        d_start = self._masked(self._steps(self.dist.from_one(L, start, self._targets(rm["nodes"]))))  # start -> node
-        d_goal = self._masked(self._steps(self.dist.to_many(L, rm["states"], self._targets(goal))))  # node -> goal
-        direct = float(self._steps(self.dist(L, start.unsqueeze(0), self._targets(goal).unsqueeze(0)))[0])
+            plans = [PlanResult(Status.FAILED, g.unsqueeze(0), self.layer, float("inf"), _share(stats, len(queries)),
+                                {"goal": g, "to_goal": None}) for _, g in queries]
+        else:
+            clock.tick()  # the queries themselves
+            rm, L = self._roadmap, self.layer
+            st, gl = torch.stack([q[0] for q in queries]), torch.stack([q[1] for q in queries])
+            d_start = self._masked(self._steps(self.dist.pairwise(L, st, self._targets(rm["nodes"]))))  # (B, N)
+            to_goal_raw = self._steps(self.dist.pairwise(L, rm["states"], self._targets(gl)))  # (N, B): node -> goal
+            direct = self._steps(self.dist(L, st, self._targets(gl)))  # (B,)
+            stats = self.dist.stats
+            stats.nodes, stats.iterations = rm["nodes"].shape[0], clock.iterations
+            plans = [self._answer(g, d_start[b], to_goal_raw[:, b], float(direct[b])) for b, (_, g) in enumerate(queries)]
+            stats.wall_time = time.perf_counter() - t0
+            for p in plans:
+                p.stats = _share(stats, len(plans))
+        if each is not None:
+            for b, p in enumerate(plans):
+                each(b, p)
+        return plans
+
+    def _answer(self, goal, d_start: torch.Tensor, d_goal_raw: torch.Tensor, direct: float) -> PlanResult:
+        """One query's plan from its distances: start -> nodes ``(N,)`` (masked), nodes -> goal ``(N,)``
+        (in actions, unmasked) and start -> goal."""
+        rm, L = self._roadmap, self.layer
+        d_goal = self._masked(d_goal_raw)
         to_goal = (rm["sp"] + d_goal.unsqueeze(0)).amin(-1)  # (N,): node ~> goal through the roadmap
         total = d_start + to_goal
         first = int(torch.argmin(total))
         query = {"goal": goal, "to_goal": to_goal}
-        stats = self.dist.stats
-        stats.nodes, stats.iterations = rm["nodes"].shape[0], clock.iterations
         if direct < self.max_dist and direct <= float(total[first]):
             status, waypoints, cost = Status.EXACT, goal.unsqueeze(0), direct
         elif bool(torch.isfinite(total[first])):
@@ -202,14 +224,12 @@ class BufferPRM(Planner):
         elif bool(torch.isfinite(d_start).any()):
             # the goal is not connected: go to the connected node the layer deems closest to it
             reach = torch.isfinite(rm["sp"][int(torch.argmin(d_start))])
-            d_g = self.dist.to_many(L, rm["states"], self._targets(goal))
-            last = int(torch.argmin(torch.where(reach, d_g, torch.full_like(d_g, float("inf")))))
+            last = int(torch.argmin(torch.where(reach, d_goal_raw, torch.full_like(d_goal_raw, float("inf")))))
             path = self._path(int(torch.argmin(d_start)), last)
             status, waypoints, cost = Status.APPROXIMATE, torch.cat([rm["nodes"][path], goal.unsqueeze(0)]), float("inf")
         else:
             status, waypoints, cost = Status.FAILED, goal.unsqueeze(0), float("inf")
-        stats.wall_time = time.perf_counter() - t0
-        return PlanResult(status, waypoints, L, cost, stats, query)
+        return PlanResult(status, waypoints, L, cost, PlanStats(), query)
 
     def _path(self, first: int, last: int) -> list[int]:
         pred, out, j = self._roadmap["pred"], [last], last
@@ -266,3 +286,9 @@ class BufferPRM(Planner):
         if not bool(torch.isfinite(total[j])):
             return plan.waypoints[0]
         return rm["nodes"][j]
+
+
+def _share(stats: PlanStats, n: int) -> PlanStats:
+    """One of ``n`` queries' part of a batched solve's cost (its wall time and evaluations, shared equally)."""
+    return PlanStats(wall_time=stats.wall_time / n, q_evals=stats.q_evals // n, pi_evals=stats.pi_evals // n,
+                     nodes=stats.nodes, iterations=stats.iterations)

@@ -168,3 +168,27 @@ def test_batched_waypoint_choice_matches_one_at_a_time():
     assert torch.allclose(prm.select_waypoints(goals.clone(), plans), goals)  # standing at its goal: the goal itself
     assert len({tuple(w) for w in batched.tolist()}) > 3  # not one answer for all
     assert not torch.equal(batched[10], nodes[0]) and not torch.equal(batched[11], nodes[1])
+
+
+def test_batched_solves_give_the_plans_of_one_at_a_time():
+    """``solve_many``: one pass for every query's distances, each query's plan the same as its own
+    ``solve``, direct or through the roadmap."""
+    env, agent, prm = _oracle_prm()
+    prm.prepare(torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(5)
+    starts, goals = env.sample_free(16, g), env.sample_free(16, g)
+    goals[-3:] = agent.spaces.f_state_to_goal(starts[-3:]) + 0.3  # three goals a step away: planned directly
+    budget = Budget(max_time=None, max_iterations=5)
+    seen = []
+    batched = prm.solve_many(starts, goals, budget=budget, rng=torch.Generator(), each=lambda b, p: seen.append(b))
+    single = [prm.solve(s, q, budget=budget, rng=torch.Generator()) for s, q in zip(starts, goals)]
+    assert seen == list(range(16))
+    for a, b in zip(batched, single):
+        assert a.status == b.status and a.layer == b.layer
+        assert a.waypoints.shape == b.waypoints.shape and torch.allclose(a.waypoints, b.waypoints)
+        assert a.cost == pytest.approx(b.cost, abs=1e-4)
+        assert torch.allclose(a.query["to_goal"], b.query["to_goal"], atol=1e-4)
+    kinds = {len(p.waypoints) > 1 for p in batched}
+    assert kinds == {True, False}  # some direct, some through the roadmap
+    total = sum(p.stats.q_evals for p in batched)
+    assert total < sum(p.stats.q_evals for p in single) * 1.01  # the same pairs scored, once
