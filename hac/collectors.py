@@ -46,7 +46,7 @@ def async_collection(spec: ActingSpec, policy: HierarchicalPolicy, seeds: Sequen
             weight_sync_schemes={"policy": scheme}, frames_per_batch=frames_per_batch, total_frames=-1,
             reset_at_each_iter=True, num_threads=spec.num_threads,
             # a trainer on the GPU: the scheme keeps a CPU copy of its weights for the CPU workers
-            policy_device=None if _device(policy).type == "cpu" else "cpu")
+            policy_device=None if policy.agent.device.type == "cpu" else "cpu")
     except BaseException:  # e.g. Ctrl-C while the worker starts
         scheme.shutdown()
         raise
@@ -101,10 +101,6 @@ def ray_collection(spec: ActingSpec, policy: HierarchicalPolicy, seeds: Sequence
 
 
 _ENDLESS = 2**62  # RayCollector stops at total_frames (its -1 is "none at all"): the trainer decides when to stop
-
-
-def _device(policy: HierarchicalPolicy):
-    return next(policy.parameters()).device
 
 
 def worker_policy(spec: ActingSpec, seed: int) -> HierarchicalPolicy:
