@@ -9,6 +9,13 @@ built inside ``solve`` under its budget, a chunk of distance rows an iteration: 
 budget ends first returns FAILED and the next solve goes on building. It stays across queries
 until the buffer is written to again.
 
+``prune_by_reach`` (ours): the critic is asked only about pairs that the env's own speed limit lets
+be an edge. ``max_dist`` of the layer's actions move the state at most ``max_dist x`` what one action
+reaches (``spaces.subgoal_reach(H^i)``, per dimension of the layer's goals) plus the goal threshold;
+a pair farther apart on any dimension reads ``inf`` without a pass. A perfect critic gives those
+pairs no edge anyway, so the roadmap is the same for it; a learned one loses only edges no agent
+could follow. On a maze much larger than that reach most pairs go (the 55x55 FourRooms, the ant).
+
 A query connects the start and the goal to the roadmap with the same distance. During execution
 the waypoint is re-chosen in closed loop (``select_waypoint``): from the current state, the node
 ``w`` in reach minimising ``d(s, w) + path(w, goal)``, or the goal itself once it is in reach.
@@ -36,8 +43,10 @@ class BufferPRM(Planner):
     closed_loop = True
 
     def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
-                 pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128):
+                 pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128,
+                 prune_by_reach: bool = False):
         super().__init__()
+        self.prune_by_reach = prune_by_reach
         if sparsify is not None and not 1.0 <= sparsify < max_dist:
             raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}: "
                              "set planner.sparsify below max_dist, or null")
@@ -63,7 +72,29 @@ class BufferPRM(Planner):
         if getattr(context.agent.layers[self.layer], "buffer", None) is None:
             raise ValueError(f"layer {self.layer} has no replay buffer to build a roadmap from")
         self.dist = LearnedDistance(context.agent, self.ensemble_reduce)
+        self._bound = self._reach_bound() if self.prune_by_reach else None
         return self
+
+    def _reach_bound(self) -> torch.Tensor:
+        """``(dim goal_layer,)``: how far apart, per dimension of the layer's goals, two states can lie
+        and still be fewer than ``max_dist`` of the layer's actions apart."""
+        agent, L = self.context.agent, self.layer
+        reach = self.context.spaces.subgoal_reach(agent.H**L)  # in V; G is V's leading dimensions (x, y)
+        thr = agent.goal_threshold(L)
+        return self.max_dist * reach[: thr.shape[-1]].to(thr.device) + thr
+
+    def _pair_steps(self, states: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """``S[u, w]``: layer actions from ``states[u]`` to the layer goal ``goals[w]`` (``(M, N)``), the
+        critic asked only where ``prune_by_reach`` lets the pair be an edge (``inf`` elsewhere)."""
+        L = self.layer
+        if self._bound is None:
+            return self._steps(self.dist.pairwise(L, states, goals))
+        gap = (self.context.agent.achieved(L, states).unsqueeze(1) - goals.unsqueeze(0)).abs()
+        u, w = torch.nonzero((gap <= self._bound).all(-1), as_tuple=True)
+        out = torch.full((states.shape[0], goals.shape[0]), float("inf"), device=states.device)
+        if len(u):
+            out[u, w] = self._steps(self.dist(L, states[u], goals[w]))
+        return out
 
     def clear(self) -> None:
         self._roadmap = None
@@ -111,7 +142,7 @@ class BufferPRM(Planner):
                     return False
                 clock.tick()
                 r0, r1 = rm["rows"], min(n, rm["rows"] + step)
-                rm["D"][r0:r1] = self._steps(self.dist.pairwise(self.layer, rm["states"][r0:r1], targets))
+                rm["D"][r0:r1] = self._pair_steps(rm["states"][r0:r1], targets)
                 rm["rows"] = r1
         if rm["sp"] is None:
             D = rm.pop("D")
@@ -128,7 +159,7 @@ class BufferPRM(Planner):
         under the critic: the same places reach it and it reaches the same places). A chunk costs one
         batched pass each way against the kept nodes and one within the chunk, and the kept nodes'
         distances come from those passes: no full ``n x n`` pass. True once every candidate is seen."""
-        L, tau, n = self.layer, self.sparsify, rm["cand_states"].shape[0]
+        tau, n = self.sparsify, rm["cand_states"].shape[0]
         while rm["rows"] < n:
             if clock.exhausted():
                 return False
@@ -137,9 +168,9 @@ class BufferPRM(Planner):
             cs, ct = rm["cand_states"][r0:r1], self._targets(rm["cand_nodes"][r0:r1])
             kept = rm["kept"]
             ks, kt = rm["cand_states"][kept], self._targets(rm["cand_nodes"][kept])
-            out = self._steps(self.dist.pairwise(L, cs, kt))  # (c, m): candidate -> kept node
-            inn = self._steps(self.dist.pairwise(L, ks, ct))  # (m, c): kept node -> candidate
-            cc = self._steps(self.dist.pairwise(L, cs, ct))  # (c, c)
+            out = self._pair_steps(cs, kt)  # (c, m): candidate -> kept node
+            inn = self._pair_steps(ks, ct)  # (m, c): kept node -> candidate
+            cc = self._pair_steps(cs, ct)  # (c, c)
             covered = ((out <= tau) & (inn.T <= tau)).any(-1) if len(kept) else torch.zeros(r1 - r0, dtype=torch.bool, device=cs.device)
             mutual = (cc <= tau) & (cc.T <= tau)
             new: list[int] = []

@@ -73,12 +73,12 @@ def test_the_roadmap_is_built_under_the_budget_and_finished_by_later_solves(prm)
     assert plan.cost == pytest.approx(12.0)
 
 
-def _oracle_prm(**kw):
+def _oracle_prm(n_nodes: int = 200, **kw):
     from hac.oracle import OracleAgent
 
     env = PointMazeEnv(num_envs=1, seed=0)
     agent = OracleAgent(env, 3, 5, buffer_states=200, seed=1)
-    return env, agent, BufferPRM(n_nodes=200, max_dist=4.0, **kw).setup(PlanningContext(agent, goal_valid=env.is_free))
+    return env, agent, BufferPRM(n_nodes=n_nodes, max_dist=4.0, **kw).setup(PlanningContext(agent, goal_valid=env.is_free))
 
 
 def test_a_sparsified_roadmap_keeps_no_interchangeable_pair_and_covers_every_candidate():
@@ -192,3 +192,26 @@ def test_batched_solves_give_the_plans_of_one_at_a_time():
     assert kinds == {True, False}  # some direct, some through the roadmap
     total = sum(p.stats.q_evals for p in batched)
     assert total < sum(p.stats.q_evals for p in single) * 1.01  # the same pairs scored, once
+
+
+@pytest.mark.parametrize("sparsify", [None, 2.0])
+def test_pruning_by_reach_keeps_the_oracle_roadmap_and_its_plans_with_fewer_critic_calls(sparsify):
+    """``prune_by_reach``: pairs farther apart than ``max_dist`` actions can move are never scored. On the
+    exact oracle the roadmap (its nodes, edges and shortest paths) and every plan are those of the full
+    pass, for a fraction of the critic's pairs."""
+    env, agent, full = _oracle_prm(100, sparsify=sparsify)
+    _, _, pruned = _oracle_prm(100, sparsify=sparsify, prune_by_reach=True)
+    budget, costs = Budget(max_time=None, max_iterations=100), []
+    g = torch.Generator().manual_seed(3)
+    starts, goals = env.sample_free(8, g), env.sample_free(8, g)
+    for prm in (full, pruned):
+        prm.dist.reset_stats()
+        prm.prepare(torch.Generator().manual_seed(0))
+        costs.append(prm.dist.stats.q_evals)
+    a, b = full._roadmap, pruned._roadmap
+    assert torch.equal(a["nodes"], b["nodes"]) and torch.equal(a["edges"], b["edges"])
+    assert torch.allclose(a["sp"], b["sp"], atol=1e-4)
+    assert costs[1] < 0.8 * costs[0]
+    for x, y in zip(full.solve_many(starts, goals, budget=budget, rng=torch.Generator()),
+                    pruned.solve_many(starts, goals, budget=budget, rng=torch.Generator())):
+        assert x.status == y.status and torch.allclose(x.waypoints, y.waypoints) and x.cost == pytest.approx(y.cost, abs=1e-4)

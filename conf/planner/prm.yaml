@@ -11,3 +11,6 @@ sparsify: 1.1           # ours (after Sparse Graphical Memory): a buffer state j
                         # faster, success 0.94 / 0.92 against 0.92 / 0.94 with all; 1.5 kept 45-53 and lost 12 points on one);
                         # null: every drawn state is a node (SoRB)
 sparsify_chunk: 128     # candidates per batched pass while sparsifying
+prune_by_reach: true    # ours: the critic scores only pairs the env's speed limit lets be an edge (max_dist x one action's reach, per
+                        # axis): the oracle's 55x55 FourRooms roadmap in 2.2 s instead of 84 s, the same plans; trained FourRooms
+                        # (11x11, where most pairs are within reach): the same success (0.94 dense, 0.98 sparsified); false: every pair

@@ -10,3 +10,4 @@ label: prm_l1
 layer: 1
 max_dist: 2.0
 sparsify: null          # every drawn state a node: how its ant figures were measured
+prune_by_reach: false   # every pair scored: how its ant figures were measured

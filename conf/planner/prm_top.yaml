@@ -8,3 +8,4 @@ label: prm_top
 layer: -1               # the top layer (negative: counted from the top)
 max_dist: 2.5           # in the top layer's actions to go
 sparsify: null          # every drawn state a node: how its ant figures were measured
+prune_by_reach: false   # every pair scored: how its ant figures were measured
