@@ -60,6 +60,23 @@ class BudgetClock:
                 or (b.max_time is not None and self.elapsed >= b.max_time))
 
 
+class SharedClock(BudgetClock):
+    """A query's clock among B solves run in lockstep (``solve_many``): its wall time is its share of
+    each round, the round's time over the queries still running (added with ``spend``), so a batched
+    query gets about the compute a solve of its own would under the same budget."""
+
+    def __init__(self, budget: Budget):
+        super().__init__(budget)
+        self.spent = 0.0
+
+    def spend(self, seconds: float) -> None:
+        self.spent += seconds
+
+    @property
+    def elapsed(self) -> float:
+        return self.spent
+
+
 @dataclass
 class PlanStats:
     wall_time: float = 0.0

@@ -28,6 +28,12 @@ layer's goal joins the tree when the layer below deems it reachable), ``block`` 
 attempt toward a goal added nothing is not picked for it again). ``node_layer`` picks the layer
 whose subgoals become nodes (1: the paper; the top: ``planner=rrt_coarse``). Every node is scored
 once per (layer, goal) (``_scores``): the nearest-node pass also yields the policy's proposal.
+
+A solve is a generator (``_search``) that yields each network pass it needs (an ``_Ask``: layer i's
+distances and actions for a batch of (state, goal) pairs) and is sent the answer. ``solve`` answers
+at once; ``solve_many`` runs B queries in lockstep, answering all their asks of one layer in one
+pass, each query with its own generator forked from ``rng`` and its share of the wall time
+(``SharedClock``).
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ import torch
 
 from envs import keys
 from envs.spaces import reached
-from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, Status
+from planners.base import Budget, BudgetClock, Planner, PlannerData, PlanResult, PlanStats, SharedClock, Status
 from planners.distance import LearnedDistance
 from planners.tree import Tree
 
@@ -56,6 +62,17 @@ class RRTQuery:
     found: int = -1  # the node that reached the goal
     blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
+
+
+@dataclass
+class _Ask:
+    """What a solve in progress needs: layer ``i``'s distances ``-Q_i(s, g, pi_i(s, g))`` and actions
+    ``pi_i(s, g)`` for the pairs ``s (N, dim S)``, ``g (N, dim goal_i)``. The solve's generator yields
+    it and is sent ``(d (N,), a (N, dim a_i))``."""
+
+    i: int
+    s: torch.Tensor
+    g: torch.Tensor
 
 
 _CACHED_GOALS = 32  # (layer, goal) score tables kept per query, least recently used dropped
@@ -195,21 +212,111 @@ class HACRRT(Planner):
 
     # Algorithm 1 ----------------------------------------------------------------------------
     def solve(self, start, goal, *, budget: Budget, rng: torch.Generator) -> PlanResult:
-        start, goal = self._check_query(start, goal)
-        t0 = time.perf_counter()
-        agent, sp = self.context.agent, self.context.spaces
+        return self.solve_many(torch.as_tensor(start).reshape(1, -1), torch.as_tensor(goal).reshape(1, -1),
+                               budget=budget, rng=rng)[0]
+
+    def solve_many(self, starts, goals, *, budget: Budget, rng: torch.Generator, each=None) -> list[PlanResult]:
+        """B queries in lockstep: each round, every query's search runs until it needs a network pass, and
+        the passes of one layer are answered together. One query uses ``rng`` itself; B > 1 each draw
+        from a generator seeded from it (the same seeds give ``solve`` the same plans). A batched plan's
+        wall time is the batch's, shared equally."""
+        pairs = [self._check_query(s, g) for s, g in zip(starts, goals)]
+        B, t0 = len(pairs), time.perf_counter()
+        if B == 1:
+            rngs = [rng]
+        else:
+            rngs = [torch.Generator().manual_seed(int(x)) for x in torch.randint(0, 2**62, (B,), generator=rng)]
         self.dist.reset_stats()
-        q = self.last_query = self.new_query(start, goal, budget, rng)
-        if bool(reached(q.tree.nodes[0], goal, sp.goal_threshold)):
+        queries = [self.new_query(s, g, budget, r) for (s, g), r in zip(pairs, rngs)]
+        if B > 1:
+            for q in queries:
+                q.clock = SharedClock(budget)
+        searches = [self._search(q) for q in queries]
+        stats = [PlanStats() for _ in range(B)]
+        asks: dict[int, _Ask] = {}
+
+        def advance(b: int, reply) -> None:  # query b's search up to its next ask (its direct passes counted to it)
+            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals)
+            try:
+                ask = searches[b].send(reply)
+            except StopIteration:
+                ask = None
+            st = stats[b]
+            st.q_evals += self.dist.stats.q_evals - before[0]
+            st.pi_evals += self.dist.stats.pi_evals - before[1]
+            if ask is not None:
+                asks[b] = ask
+                st.q_evals += ask.s.shape[0]
+                st.pi_evals += ask.s.shape[0]
+
+        last = time.perf_counter()
+        for b in range(B):
+            advance(b, None)
+        while asks:
+            round_asks, asks = asks, {}
+            replies = {}
+            for i in sorted({a.i for a in round_asks.values()}):
+                bs = [b for b, a in round_asks.items() if a.i == i]
+                sizes = [round_asks[b].s.shape[0] for b in bs]
+                d, a = self._pass(i, torch.cat([round_asks[b].s for b in bs]), torch.cat([round_asks[b].g for b in bs]))
+                replies.update(zip(bs, zip(d.split(sizes), a.split(sizes))))
+            for b in round_asks:
+                advance(b, replies[b])
+            now = time.perf_counter()
+            if B > 1:
+                for b in round_asks:
+                    queries[b].clock.spend((now - last) / len(round_asks))
+            last = now
+        plans = []
+        for b, q in enumerate(queries):
+            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals)
+            plans.append(self._result(q, stats[b]))
+            stats[b].q_evals += self.dist.stats.q_evals - before[0]
+            stats[b].pi_evals += self.dist.stats.pi_evals - before[1]
+        wall = time.perf_counter() - t0
+        for b, (q, p) in enumerate(zip(queries, plans)):
+            p.stats.wall_time = wall / B
+            self.last_query = q
+            if each is not None:
+                each(b, p)
+        return plans
+
+    def _pass(self, i: int, s: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One batched answer to asks of layer i (chunked), not counted in ``dist.stats`` (asks are counted per query)."""
+        c = self.dist.chunk
+        with torch.no_grad():
+            parts = [self.dist.agent.pi(i, s[j : j + c], g[j : j + c]) for j in range(0, s.shape[0], c)]
+            a = torch.cat(parts) if parts else torch.zeros(0, device=s.device)
+            d = torch.cat([-self.dist.agent.Q(i, s[j : j + c], g[j : j + c], a[j : j + c], reduce=self.dist.reduce)
+                           for j in range(0, s.shape[0], c)]) if parts else torch.zeros(0, device=s.device)
+        return d, a
+
+    def answer(self, steps):
+        """Run a search generator (``_search``, ``_expand``, ``_nearest`` ...) to its end, answering each
+        ask at once; returns its value (for one query, and for tests of single steps)."""
+        reply = None
+        try:
+            while True:
+                ask = steps.send(reply)
+                reply = self.dist.with_actions(ask.i, ask.s, ask.g)
+        except StopIteration as stop:
+            return stop.value
+
+    def _search(self, q: RRTQuery):
+        """Algorithm 1's loop for one query (a generator of ``_Ask``)."""
+        if bool(reached(q.tree.nodes[0], q.goal, self.context.spaces.goal_threshold)):
             q.found = 0
         while q.found < 0 and not self._stop(q):
-            self._iterate(q)
-        stats = self.dist.stats
+            yield from self._iterate(q)
+
+    def _result(self, q: RRTQuery, stats: PlanStats) -> PlanResult:
+        """The plan of a finished search."""
+        agent = self.context.agent
         stats.iterations, stats.nodes = q.clock.iterations, self._size(q)
         if q.found >= 0:
             status, end = Status.EXACT, q.found
         else:
-            end, _ = self.dist.nearest(agent.k - 1, q.tree.states, goal)  # flat-Q ties told apart by the layers below
+            end, _ = self.dist.nearest(agent.k - 1, q.tree.states, q.goal)  # flat-Q ties told apart by the layers below
             status = Status.APPROXIMATE if end > 0 else Status.FAILED
         points, cost = self._path(q, end)  # root .. end, then the goal
         if self.snap_to_support and len(points) > 2:  # each waypoint but the goal onto the nearest place the agent has been
@@ -222,12 +329,11 @@ class HACRRT(Planner):
         if self.execute_layer is not None:
             layer = self.execute_layer
         cost = cost if status is not Status.FAILED else float("inf")
-        stats.wall_time = time.perf_counter() - t0
         return PlanResult(status, points[1:], layer, cost, stats)
 
-    def _iterate(self, q: RRTQuery) -> None:
+    def _iterate(self, q: RRTQuery):
         """One round of Algorithm 1's loop: the top layer's expansion toward the query goal."""
-        self._expand(q, self.context.agent.k - 1, q.goal)
+        yield from self._expand(q, self.context.agent.k - 1, q.goal)
 
     def _size(self, q: RRTQuery) -> int:
         return len(q.tree)
@@ -240,8 +346,8 @@ class HACRRT(Planner):
         return q.found >= 0 or len(q.tree) >= self.max_nodes or q.clock.exhausted()
 
     # Algorithm 2 ----------------------------------------------------------------------------
-    def _expand(self, q: RRTQuery, i: int, g: torch.Tensor) -> int:
-        """N steps of layer i toward ``g``; returns how many nodes joined the tree.
+    def _expand(self, q: RRTQuery, i: int, g: torch.Tensor):
+        """N steps of layer i toward ``g``; returns how many nodes joined the tree (a generator of ``_Ask``).
 
         ``block`` (ours): a node whose attempt toward ``g`` added nothing is not picked again for
         ``g`` (in this call; for the query goal at the top, for the whole query), so a rejected
@@ -258,55 +364,56 @@ class HACRRT(Planner):
             pursue = g_star is g
             if len(blocked) >= len(q.tree):
                 blocked.clear()
-            j, s = self._nearest(q, i, g_star, blocked if (pursue and self.block) else None)
+            j, s = yield from self._nearest(q, i, g_star, blocked if (pursue and self.block) else None)
             m = self.node_layer
             if self.block and i == m and pursue and bool(reached(agent.achieved(i, s), g_star, agent.goal_threshold(i))):
                 break  # the node layer's goal is in the tree already: the steps left would add nothing
             size = len(q.tree)
-            if i == m and self.connect and self._connect(q, j, s, g_star):
-                pass
-            else:
-                self._attempt(q, i, j, s, g_star)
+            if not (i == m and self.connect and (yield from self._connect(q, j, s, g_star))):
+                yield from self._attempt(q, i, j, s, g_star)
             grown = len(q.tree) - size
             added += grown
             if pursue and self.block and not grown:
                 blocked.add(j)
         return added
 
-    def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor) -> None:
+    def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor):
         """Layer i's proposal from node j toward ``g_star`` (Algorithm 4), its collision check by
         layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
         sp = self.context.spaces
-        v, frac, gap = self._propose(i, s, g_star, self._scores(q, i, g_star).a[j])  # pi from the nearest-node pass
+        v, frac, gap = self._propose(i, s, g_star, (yield from self._scores(q, i, g_star)).a[j])  # pi from the nearest-node pass
         retries = self.interp_retries if i == self.node_layer else 0
         for attempt in range(retries + 1):
             if attempt:  # rejected: try half as far along the same line
                 here = sp.f_state_to_subgoal(s)
                 v, frac = here + (v - here) * 0.5, frac * 0.5
             thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
-            d = float(self.dist(i - 1, s.unsqueeze(0), v.unsqueeze(0))[0])
+            d = float((yield _Ask(i - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0])
             if d >= thr:  # the collision check
                 if i == self.node_layer:
                     q.rejected.append(sp.f_subgoal_to_goal(v))
                 continue
             if i > self.node_layer:
-                self._expand(q, i - 1, v)
+                yield from self._expand(q, i - 1, v)
             elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
+                size = len(q.tree)
                 self._add(q, sp.f_subgoal_to_goal(v), j, d)
+                yield from self._added(q, size)
             return
 
-    def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor) -> bool:
+    def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor):
         """``connect`` (ours; the seed's code adds a target the layer below deems close): the node
         layer's goal itself joins the tree as a child of node j when the check of the layer below
         passes for it (``-Q_{m-1} < threshold_{m-1}``, unscaled). True if it joined."""
         m = self.node_layer
         g0 = self.context.spaces.f_goal_to_subgoal(g_star) if self.context.agent.goal_in_g(m) else g_star
-        d = float(self._scores(q, m - 1, g0).d[j])
+        d = float((yield from self._scores(q, m - 1, g0)).d[j])
         if d >= self.thresholds[m - 1]:
             return False
         size = len(q.tree)
         node = g_star if self.context.agent.goal_in_g(m) else self.context.spaces.f_subgoal_to_goal(g_star)
         self._add(q, node, j, d)
+        yield from self._added(q, size)
         return len(q.tree) > size
 
     def _select_goal(self, q: RRTQuery, i: int, g: torch.Tensor) -> torch.Tensor:
@@ -322,26 +429,26 @@ class HACRRT(Planner):
         return box.low + u * (box.high - box.low)
 
     # Algorithm 3 ----------------------------------------------------------------------------
-    def _scores(self, q: RRTQuery, i: int, g: torch.Tensor) -> _Scores:
-        """Layer i's distances and proposals from every node to ``g``, new nodes scored in one batch."""
+    def _scores(self, q: RRTQuery, i: int, g: torch.Tensor):
+        """Layer i's distances and proposals from every node to ``g`` (a ``_Scores``), new nodes scored in one ask."""
         key = (i, tuple(g.tolist()))
         sc = q.scores.pop(key, None)
         n = len(q.tree)
         if sc is None or len(sc.d) < n:
             have = 0 if sc is None else len(sc.d)
             states = q.tree.states[have:n]
-            d, a = self.dist.with_actions(i, states, g.expand(states.shape[0], -1))
+            d, a = yield _Ask(i, states, g.expand(states.shape[0], -1))
             sc = _Scores(d, a) if sc is None else _Scores(torch.cat([sc.d, d]), torch.cat([sc.a, a]))
         q.scores[key] = sc  # most recently used last
         if len(q.scores) > _CACHED_GOALS:
             q.scores.pop(next(iter(q.scores)))
         return sc
 
-    def _nearest(self, q: RRTQuery, i: int, g_star: torch.Tensor, blocked: set[int] | None = None) -> tuple[int, torch.Tensor]:
+    def _nearest(self, q: RRTQuery, i: int, g_star: torch.Tensor, blocked: set[int] | None = None):
         """Algorithm 3 on cached scores (``_scores``). ``tie_tol``: nodes within it of the best are
         told apart by the layers below (as ``LearnedDistance.nearest``); None: the first of the
         nearest (Algorithm 3's loop). ``blocked`` nodes are never picked."""
-        d = self._scores(q, i, g_star).d
+        d = (yield from self._scores(q, i, g_star)).d
         if blocked:
             d = d.clone()
             d[list(blocked)] = float("inf")
@@ -357,7 +464,7 @@ class HACRRT(Planner):
                 break
             if self.context.agent.goal_in_g(lower + 1):
                 g = self.context.spaces.f_goal_to_subgoal(g)
-            dl = self._scores(q, lower, g).d[cand]
+            dl = (yield from self._scores(q, lower, g)).d[cand]
             cand = cand[dl <= dl.min() + tol]
         j = int(cand[-1])  # remaining ties: the newest node
         return j, q.tree.states[j]
@@ -396,6 +503,11 @@ class HACRRT(Planner):
             self._rewire(q.tree, j)
         if bool(reached(node, q.goal, sp.goal_threshold)):
             q.found = j
+
+    def _added(self, q: RRTQuery, size: int):
+        """After ``_add`` (the tree had ``size`` nodes): a subclass's further work on a new node (a generator
+        of ``_Ask``; ``rrt_connect`` tests it against the goal tree). Nothing here."""
+        yield from ()
 
     def _off_support(self, node: torch.Tensor) -> bool:
         """``support_radius``: ``node`` lies farther than it from every place the agent has been."""

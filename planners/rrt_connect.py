@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from planners.base import Budget
-from planners.rrt import HACRRT, RRTQuery
+from planners.rrt import HACRRT, RRTQuery, _Ask
 from planners.tree import Tree
 
 
@@ -47,28 +47,30 @@ class HACRRTConnect(HACRRT):
     def _stop(self, q: ConnectQuery) -> bool:
         return q.found >= 0 or self._size(q) >= self.max_nodes or q.clock.exhausted()
 
-    def _iterate(self, q: ConnectQuery) -> None:
-        super()._iterate(q)
+    def _iterate(self, q: ConnectQuery):
+        yield from super()._iterate(q)
         for _ in range(self.n_steps):
             if self._stop(q):
                 return
             q.clock.tick()
-            self._grow_goal_tree(q)
+            yield from self._grow_goal_tree(q)
 
     # the checks, in the node layer's terms -------------------------------------------------------
     def _goals(self, layer: int, nodes: torch.Tensor) -> torch.Tensor:
         return self.context.agent.to_layer_goal(layer, nodes)
 
-    def _reaches(self, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        """``-Q_{m-1}`` from every state to every target node (G), ``(len(states), len(targets))``."""
+    def _reaches(self, states: torch.Tensor, targets: torch.Tensor):
+        """``-Q_{m-1}`` from every state to every target node (G), ``(len(states), len(targets))`` (one ask)."""
         m = self.node_layer
-        return self.dist.pairwise(m - 1, states, self._goals(m - 1, targets))
+        goals = self._goals(m - 1, targets)
+        M, N = states.shape[0], goals.shape[0]
+        d, _ = yield _Ask(m - 1, states.unsqueeze(1).expand(-1, N, -1).reshape(M * N, -1),
+                          goals.unsqueeze(0).expand(M, -1, -1).reshape(M * N, -1))
+        return d.reshape(M, N)
 
-    def _add(self, q: ConnectQuery, node: torch.Tensor, parent: int, edge_cost: float) -> None:
-        size = len(q.tree)
-        super()._add(q, node, parent, edge_cost)
+    def _added(self, q: ConnectQuery, size: int):
         if len(q.tree) > size and q.found < 0:  # a new start-tree node: does it reach the goal tree?
-            d = self._reaches(q.tree.states[-1:], q.goal_tree.nodes)[0]
+            d = (yield from self._reaches(q.tree.states[-1:], q.goal_tree.nodes))[0]
             self._join(q, len(q.tree) - 1, d, along_goal_tree=True)
 
     def _join(self, q: ConnectQuery, j: int, d: torch.Tensor, along_goal_tree: bool) -> None:
@@ -84,7 +86,7 @@ class HACRRTConnect(HACRRT):
         q.link_cost = float(d[best])
         q.found = q.link[0]
 
-    def _grow_goal_tree(self, q: ConnectQuery) -> None:
+    def _grow_goal_tree(self, q: ConnectQuery):
         """One step of the goal tree toward the start tree's newest node (or, with probability
         ``random_goal_prob``, a uniform random point of G)."""
         sp, m = self.context.spaces, self.node_layer
@@ -97,14 +99,14 @@ class HACRRTConnect(HACRRT):
             box = sp.goal
             target = box.low + torch.rand(box.dim, generator=q.rng).to(box.low.device) * (box.high - box.low)
         g_m = self._goals(m, target.unsqueeze(0))[0]
-        d, a = self.dist.with_actions(m, gt.states, g_m.expand(len(gt), -1))  # goal-tree node -> target, by layer m
+        d, a = yield _Ask(m, gt.states, g_m.expand(len(gt), -1))  # goal-tree node -> target, by layer m
         b = int(torch.argmin(d))
         v, frac, gap = self._propose(m, gt.states[b], g_m, a[b])
         x = sp.f_subgoal_to_goal(v)
         xs = sp.f_goal_to_state(x)
         fresh = frac * gap > 1e-6 and not bool(((gt.nodes - x).abs().amax(-1) < 1e-4).any()) and not self._off_support(x)
         thr = self.thresholds[m - 1] * (frac if self.scale_threshold else 1.0)
-        back = float(self._reaches(xs.unsqueeze(0), gt.nodes[b : b + 1])[0, 0]) if fresh else float("inf")  # x -> b
+        back = float((yield from self._reaches(xs.unsqueeze(0), gt.nodes[b : b + 1]))[0, 0]) if fresh else float("inf")  # x -> b
         if back >= thr:  # nothing new, off support, or the check (in the direction the agent walks) turned it down
             if fresh:
                 q.rejected.append(x)
@@ -112,7 +114,7 @@ class HACRRTConnect(HACRRT):
                 q.failed_target = len(q.tree)
             return
         k = gt.add(x, xs, b, back)
-        d_in = self._reaches(q.tree.states, gt.nodes[k : k + 1])[:, 0]  # every start-tree node -> x
+        d_in = (yield from self._reaches(q.tree.states, gt.nodes[k : k + 1]))[:, 0]  # every start-tree node -> x
         self._join(q, k, d_in, along_goal_tree=False)
 
     def _path(self, q: ConnectQuery, end: int) -> tuple[torch.Tensor, float]:

@@ -86,8 +86,13 @@ def test_a_blocked_node_is_not_tried_again_for_the_same_goal(block):
     goal = torch.tensor([1.5, 9.5])
     q = _two_nodes(rrt, goal, (2.5, 3.5))
     tried, attempt = [], rrt._attempt
-    rrt._attempt = lambda q, i, j, s, g: (tried.append(j), attempt(q, i, j, s, g))
-    added = rrt._expand(q, 1, goal)
+
+    def spy(q, i, j, s, g):
+        tried.append(j)
+        return (yield from attempt(q, i, j, s, g))
+
+    rrt._attempt = spy
+    added = rrt.answer(rrt._expand(q, 1, goal))
     if block:
         assert tried[:2] == [1, 0] and tried.count(1) == 1 and added >= rrt.n_steps // 2
     else:
@@ -101,7 +106,7 @@ def test_connect_adds_layer_1s_goal_when_layer_0_deems_it_close():
         rrt = HACRRT(goal_bias=1.0, connect=connect, interp_dist=0.5, tie_tol=0.3).setup(PlanningContext(agent))
         q = _two_nodes(rrt, goal)
         q.clock.budget = Budget(max_time=None, max_iterations=1)  # one step
-        rrt._expand(q, 1, goal)
+        rrt.answer(rrt._expand(q, 1, goal))
         new = q.tree.nodes[2]
         if connect:
             assert torch.allclose(new, goal) and int(q.tree.parent[2]) == 1
@@ -122,10 +127,10 @@ def test_the_score_cache_gives_the_nearest_node_of_a_fresh_pass_as_the_tree_grow
         rrt._add(q, p, 0, 1.0)
         if n % 7 == 0:
             for i, g in ((2, goal), (1, torch.tensor([3.0, 7.0]))):
-                j, _ = rrt._nearest(q, i, g)
+                j, _ = rrt.answer(rrt._nearest(q, i, g))
                 want, d = dist.nearest(i, q.tree.states, g, tie_tol)
                 assert float(d[j]) <= float(d[want]) + (tie_tol or 0) + 1e-5 and (tie_tol is not None or j == want)
-                assert torch.allclose(rrt._scores(q, i, g).d, d, atol=1e-5)
+                assert torch.allclose(rrt.answer(rrt._scores(q, i, g)).d, d, atol=1e-5)
 
 
 def test_rrt_connect_joins_a_goal_tree_grown_with_the_check_in_the_walking_direction():
@@ -172,3 +177,44 @@ def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():
     paper = _planner_cfg("rrt_paper").planner
     assert (paper.connect, paper.block, paper.tie_tol) == (False, False, None)
     assert "replan" not in OmegaConf.to_container(paper) or make_planner(paper) is not None  # not a planner argument
+
+
+@pytest.mark.parametrize("name", ["rrt", "rrt_connect"])
+def test_batched_solves_in_lockstep_give_each_query_the_plan_of_its_own_solve(name):
+    """``solve_many``: B searches in lockstep, their asks of one layer answered in one pass. Each plan
+    (status, waypoints, cost, the pairs it asked for) is the one ``solve`` gives with that query's own
+    generator, the hook sees each query's own tree, and the batch makes fewer network passes."""
+    env, agent, (starts, goals) = _world("u_detour")
+    starts, goals = starts[:6], goals[:6]
+    planner = make_planner(_planner_cfg(name).planner).setup(PlanningContext(agent, goal_valid=env.is_free))
+    budget = Budget(max_time=None, max_iterations=60)
+    calls = []
+    pi = agent.pi
+    agent.pi = lambda *a, **k: (calls.append(1), pi(*a, **k))[1]
+    seen = {}
+    batched = planner.solve_many(starts, goals, budget=budget, rng=torch.Generator().manual_seed(3),
+                                 each=lambda b, p: seen.setdefault(b, len(planner.planner_data().nodes)))
+    passes = len(calls)
+    seeds = torch.randint(0, 2**62, (6,), generator=torch.Generator().manual_seed(3))
+    calls.clear()
+    single = [planner.solve(s, g, budget=budget, rng=torch.Generator().manual_seed(int(x))) for s, g, x in zip(starts, goals, seeds)]
+    assert passes < len(calls)
+    assert {p.status for p in batched} == {Status.EXACT}
+    for b, (x, y) in enumerate(zip(batched, single)):
+        assert x.status == y.status and x.layer == y.layer
+        assert x.waypoints.shape == y.waypoints.shape and torch.allclose(x.waypoints, y.waypoints, atol=1e-5)
+        assert x.cost == pytest.approx(y.cost, abs=1e-4)
+        assert (x.stats.q_evals, x.stats.pi_evals, x.stats.iterations) == (y.stats.q_evals, y.stats.pi_evals, y.stats.iterations)
+        assert seen[b] == y.stats.nodes
+
+
+def test_a_shared_clock_counts_only_the_time_a_batch_gives_its_query():
+    from planners.base import SharedClock
+
+    clock = SharedClock(Budget(max_time=1.0))
+    sum(range(10**5))  # wall time passes; the query's share does not
+    assert clock.elapsed == 0.0 and not clock.exhausted()
+    clock.spend(0.6)
+    assert not clock.exhausted()
+    clock.spend(0.5)
+    assert clock.exhausted()
