@@ -155,9 +155,13 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
              f"agent.fourier_freqs must be a list of positive numbers (or []), got {freqs!r}")
     _require(a.actor_reg >= 0, f"agent.actor_reg must be >= 0, got {a.actor_reg!r}")
     x = a.exploration
-    for name in ("random_prob", "lambda_test"):
-        _require(0 <= x[name] <= 1, f"agent.exploration.{name} is a probability: give a value in [0, 1], got {x[name]!r}")
-    _require(x.noise >= 0, f"agent.exploration.noise must be >= 0, got {x.noise!r}")
+    _require(_is_number(x.lambda_test) and 0 <= x.lambda_test <= 1,
+             f"agent.exploration.lambda_test is a probability: give a value in [0, 1], got {x.lambda_test!r}")
+    for name, lo, hi, what in (("random_prob", 0, 1, "is a probability: give a value in [0, 1]"), ("noise", 0, float("inf"), "must be >= 0")):
+        v = x[name]
+        vals = list(v) if isinstance(v, ListConfig) else [v]
+        _require(all(_is_number(y) and lo <= y <= hi for y in vals) and (not isinstance(v, ListConfig) or len(vals) == cfg.layers),
+                 f"agent.exploration.{name} {what}, or a list of {cfg.layers} such values (one per layer, layer 0 first), got {v!r}")
     h = a.hindsight_goals
     _require(h.strategy in STRATEGIES, f"agent.hindsight_goals.strategy must be one of {STRATEGIES}, got {h.strategy!r}")
     _require(_is_int(h.n_goals) and h.n_goals >= 0, f"agent.hindsight_goals.n_goals must be >= 0, got {h.n_goals!r}")

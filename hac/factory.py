@@ -11,7 +11,7 @@ import functools
 import os
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from envs.registry import EnvSpec
 from hac.agent import HACAgent
@@ -54,8 +54,13 @@ def agent_spec(cfg: DictConfig) -> AgentSpec:
         lr_alpha=a.get("lr_alpha"), alpha_init=float(a.get("alpha_init", 0.1)),
         target_tau=a.target_tau, policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size,
         relative_subgoals=bool(a.relative_subgoals), relative_inputs=bool(a.get("relative_inputs", False)),
-        fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(x.random_prob, x.noise, x.lambda_test),
+        fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(_per_layer(x.random_prob), _per_layer(x.noise), x.lambda_test),
         device=str(cfg.device))
+
+
+def _per_layer(v):
+    """A number, or a config list as a tuple (one value per layer)."""
+    return tuple(float(x) for x in v) if isinstance(v, ListConfig | list | tuple) else float(v)
 
 
 def acting_spec(cfg: DictConfig, device: str | None = None) -> ActingSpec:

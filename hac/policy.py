@@ -26,11 +26,16 @@ from hac.agent import HACAgent
 class Exploration(NamedTuple):
     """Per-layer exploration while training (Levy et al.): a uniform random action with
     probability ``random_prob``, else the policy plus Gaussian noise of ``noise`` x half-range (a
-    SAC layer's Gaussian actor instead samples its own action; ``noise`` is unused there)."""
+    SAC layer's Gaussian actor instead samples its own action; ``noise`` is unused there).
+    ``random_prob`` and ``noise`` are one value for every layer or a tuple, one per layer (layer 0 first)."""
 
-    random_prob: float = 0.2
-    noise: float = 0.1
+    random_prob: float | tuple[float, ...] = 0.2
+    noise: float | tuple[float, ...] = 0.1
     lambda_test: float = 0.3  # probability that a layer > 0 tests its subgoal
+
+    def of(self, i: int) -> tuple[float, float]:
+        """Layer i's ``(random_prob, noise)``."""
+        return tuple(float(x[i]) if isinstance(x, tuple | list) else float(x) for x in (self.random_prob, self.noise))
 
 
 class HierarchicalPolicy(TensorDictModuleBase):
@@ -74,13 +79,14 @@ class HierarchicalPolicy(TensorDictModuleBase):
         if not self.explore:
             return greedy, no_test
         box, ex, B = layer.action_box, self.exploration, s.shape[0]
+        random_prob, noise = ex.of(i)
         eps = torch.randn(greedy.shape, generator=self.generator, device=s.device)
         if getattr(getattr(layer, "actor", None), "gaussian", False):  # a SAC layer (scripted ones have none)
             noisy = layer.actor.sample(s, g, eps)[0]
         else:
-            noisy = torch.maximum(torch.minimum(greedy + eps * ex.noise * box.half_range, box.high), box.low)
+            noisy = torch.maximum(torch.minimum(greedy + eps * noise * box.half_range, box.high), box.low)
         uniform = box.low + self._rand(greedy.shape, s.device) * (box.high - box.low)
-        use_random = (self._rand((B,), s.device) < ex.random_prob).unsqueeze(-1)
+        use_random = (self._rand((B,), s.device) < random_prob).unsqueeze(-1)
         action = torch.where(inherited_test.unsqueeze(-1), greedy, torch.where(use_random, uniform, noisy))
         if i == 0:
             return action, no_test

@@ -65,6 +65,8 @@ TRAIN = [  # overrides, what the message must say
     (["agent=sac", "agent.target_tau=null"], "agent.algo=sac bootstraps from target critics"),
     (["agent.gamma=1.5"], "agent.gamma must be in (0, 1]"),
     (["agent.exploration.random_prob=2"], "is a probability: give a value in [0, 1]"),
+    (["layers=3", "agent.exploration.random_prob=[0.1,0.2]"], "or a list of 3 such values (one per layer, layer 0 first)"),
+    (["layers=2", "agent.exploration.noise=[0.1,-1]"], "agent.exploration.noise must be >= 0, or a list of 2"),
     (["agent.hindsight_goals.strategy=nope"], "agent.hindsight_goals.strategy must be one of"),
     (["train.total_steps=0"], "train.total_steps must be an integer >= 1"),
     (["train.collector=gpu"], "train.collector must be sync, async or ray"),

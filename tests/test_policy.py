@@ -78,3 +78,18 @@ def test_exploration_changes_actions_and_keeps_bounds():
     ro = tenv.rollout(9, policy)[0]
     greedy0 = agent.layers[0].actor(ro[keys.OBS], ro[keys.layer_key("goal", 0)])
     assert torch.allclose(ro[keys.ACTION], greedy0)
+
+
+def test_exploration_can_differ_per_layer():
+    """``random_prob`` / ``noise`` as one value per layer: layer 0 acts greedily (0, 0) while layer 1 acts
+    at random (1.0); swapped, layer 0 explores and layer 1 keeps its greedy subgoals."""
+    tenv, policy, agent = scripted(H=3, explore=True, lam=0.0)
+    for probs, noise, greedy_layer in (((0.0, 1.0), (0.0, 0.0), 0), ((1.0, 0.0), (0.0, 0.0), 1)):
+        policy.exploration = Exploration(random_prob=probs, noise=noise, lambda_test=0.0)
+        ro = tenv.rollout(9, policy)[0]
+        acts = {0: ro[keys.ACTION], 1: ro[keys.layer_key("act", 1)]}
+        new = {0: torch.ones(len(ro), dtype=torch.bool), 1: ro[keys.layer_key("new", 1)]}
+        for i in (0, 1):
+            greedy = agent.layers[i].actor(ro[keys.OBS], ro[keys.layer_key("goal", i)])
+            same = torch.isclose(acts[i][new[i]], greedy[new[i]]).all(-1)
+            assert bool(same.all()) if i == greedy_layer else float(same.float().mean()) < 0.5, (probs, i)

@@ -20,8 +20,8 @@ relative_inputs: false    # also feed each layer the goal's (x, y) relative to t
 relative_subgoals: true  # layer i proposes f_{S->V}(s) +- what H^i primitive steps can reach
 actor_objective: logit   # q: maximise Q (original); logit: minimise the critic's pre-sigmoid logit (no flat gradient at Q=-H)
 exploration:
-  random_prob: 0.2   # uniform random action
-  noise: 0.1         # Gaussian noise, fraction of each dimension's half-range
+  random_prob: 0.2   # uniform random action (a number, or a list of one per layer, layer 0 first)
+  noise: 0.1         # Gaussian noise, fraction of each dimension's half-range (a number or a list per layer)
   lambda_test: 0.3   # subgoal-testing probability
 hindsight_goals:
   strategy: final_future   # future | final | final_future
