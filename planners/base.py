@@ -61,20 +61,27 @@ class BudgetClock:
 
 
 class SharedClock(BudgetClock):
-    """A query's clock among B solves run in lockstep (``solve_many``): its wall time is its share of
-    each round, the round's time over the queries still running (added with ``spend``), so a batched
-    query gets about the compute a solve of its own would under the same budget."""
+    """A query's clock among B solves run in lockstep (``solve_many``): its wall time is the time its
+    own search runs (between ``start`` and ``stop``, live while it runs) plus its share of the batched
+    passes (``spend``), so a batched query gets about the compute a solve of its own would."""
 
     def __init__(self, budget: Budget):
         super().__init__(budget)
-        self.spent = 0.0
+        self.spent, self._since = 0.0, None
+
+    def start(self) -> None:
+        self._since = time.perf_counter()
+
+    def stop(self) -> None:
+        self.spent += time.perf_counter() - self._since
+        self._since = None
 
     def spend(self, seconds: float) -> None:
         self.spent += seconds
 
     @property
     def elapsed(self) -> float:
-        return self.spent
+        return self.spent + (time.perf_counter() - self._since if self._since is not None else 0.0)
 
 
 @dataclass

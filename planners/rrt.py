@@ -218,8 +218,10 @@ class HACRRT(Planner):
     def solve_many(self, starts, goals, *, budget: Budget, rng: torch.Generator, each=None) -> list[PlanResult]:
         """B queries in lockstep: each round, every query's search runs until it needs a network pass, and
         the passes of one layer are answered together. One query uses ``rng`` itself; B > 1 each draw
-        from a generator seeded from it (the same seeds give ``solve`` the same plans). A batched plan's
-        wall time is the batch's, shared equally."""
+        from a generator seeded from it (the same seeds give ``solve`` the same plans). A batched query's
+        budget and wall time count its own search's time and an equal share of each pass it asked in."""
+        if len(starts) != len(goals):
+            raise ValueError(f"solve_many needs one goal per start, got {len(starts)} starts and {len(goals)} goals")
         pairs = [self._check_query(s, g) for s, g in zip(starts, goals)]
         B, t0 = len(pairs), time.perf_counter()
         if B == 1:
@@ -237,10 +239,15 @@ class HACRRT(Planner):
 
         def advance(b: int, reply) -> None:  # query b's search up to its next ask (its direct passes counted to it)
             before = (self.dist.stats.q_evals, self.dist.stats.pi_evals)
+            clock = queries[b].clock
+            if B > 1:
+                clock.start()
             try:
                 ask = searches[b].send(reply)
             except StopIteration:
                 ask = None
+            if B > 1:
+                clock.stop()
             st = stats[b]
             st.q_evals += self.dist.stats.q_evals - before[0]
             st.pi_evals += self.dist.stats.pi_evals - before[1]
@@ -249,7 +256,6 @@ class HACRRT(Planner):
                 st.q_evals += ask.s.shape[0]
                 st.pi_evals += ask.s.shape[0]
 
-        last = time.perf_counter()
         for b in range(B):
             advance(b, None)
         while asks:
@@ -258,24 +264,25 @@ class HACRRT(Planner):
             for i in sorted({a.i for a in round_asks.values()}):
                 bs = [b for b, a in round_asks.items() if a.i == i]
                 sizes = [round_asks[b].s.shape[0] for b in bs]
+                t_pass = time.perf_counter()
                 d, a = self._pass(i, torch.cat([round_asks[b].s for b in bs]), torch.cat([round_asks[b].g for b in bs]))
                 replies.update(zip(bs, zip(d.split(sizes), a.split(sizes))))
+                if B > 1:
+                    share = (time.perf_counter() - t_pass) / len(bs)
+                    for b in bs:
+                        queries[b].clock.spend(share)
             for b in round_asks:
                 advance(b, replies[b])
-            now = time.perf_counter()
-            if B > 1:
-                for b in round_asks:
-                    queries[b].clock.spend((now - last) / len(round_asks))
-            last = now
         plans = []
         for b, q in enumerate(queries):
-            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals)
+            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals, time.perf_counter())
             plans.append(self._result(q, stats[b]))
             stats[b].q_evals += self.dist.stats.q_evals - before[0]
             stats[b].pi_evals += self.dist.stats.pi_evals - before[1]
-        wall = time.perf_counter() - t0
+            if B > 1:
+                q.clock.spend(time.perf_counter() - before[2])
         for b, (q, p) in enumerate(zip(queries, plans)):
-            p.stats.wall_time = wall / B
+            p.stats.wall_time = time.perf_counter() - t0 if B == 1 else q.clock.elapsed
             self.last_query = q
             if each is not None:
                 each(b, p)

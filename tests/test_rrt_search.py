@@ -212,8 +212,15 @@ def test_a_shared_clock_counts_only_the_time_a_batch_gives_its_query():
     from planners.base import SharedClock
 
     clock = SharedClock(Budget(max_time=1.0))
-    sum(range(10**5))  # wall time passes; the query's share does not
+    sum(range(10**5))  # wall time passes outside the query's search: not its time
     assert clock.elapsed == 0.0 and not clock.exhausted()
+    clock.start()
+    sum(range(10**5))  # its own search running: its time, counted live
+    assert clock.elapsed > 0.0
+    clock.stop()
+    ran = clock.elapsed
+    sum(range(10**5))
+    assert clock.elapsed == ran
     clock.spend(0.6)
     assert not clock.exhausted()
     clock.spend(0.5)
