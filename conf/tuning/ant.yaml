@@ -6,7 +6,10 @@ agent:
   H: ${hac_horizon:${env.max_steps},${layers}}   # the smallest H with H ** layers >= max_steps: 700, 27, 9 for 1-3 layers
   lr_actor: 1.0e-3          # the original HAC's; locomotion is less forgiving than the point maze
   lr_critic: 1.0e-3
-  batch_size: 256
+  batch_size: 1024          # with random_prob 0.1 (below), four rooms at 1M env steps: .50 / .62 (seeds 0 / 1; best .68 / .62)
+                            # against .48 / .32 with batch 256 and 0.2 (bench/results/train_ant_b1024_r01_s*.json)
+  exploration:
+    random_prob: 0.1        # uniform random actions (the point maze's 0.2; 0.3 with noise 0.2 collapsed, 0.05 stalled near .3)
   n_critics: 1              # what the ant checkpoints were trained with (the point maze's default is 2)
 train:
   total_steps: 4_000_000    # four rooms first reached 80% test success at ~3.0M env steps (63 min on 2 cores)

@@ -5,3 +5,7 @@ defaults:
   - _self_
 train:
   total_steps: 1_500_000
+agent:                      # the values the reacher's figures were measured with (the four rooms' batch 1024 and
+  batch_size: 256           # random_prob 0.1 are untried here)
+  exploration:
+    random_prob: 0.2
