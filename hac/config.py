@@ -157,7 +157,8 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     x = a.exploration
     _require(_is_number(x.lambda_test) and 0 <= x.lambda_test <= 1,
              f"agent.exploration.lambda_test is a probability: give a value in [0, 1], got {x.lambda_test!r}")
-    for name, lo, hi, what in (("random_prob", 0, 1, "is a probability: give a value in [0, 1]"), ("noise", 0, float("inf"), "must be >= 0")):
+    checks = (("random_prob", 0, 1, "is a probability: give a value in [0, 1]"), ("noise", 0, float("inf"), "must be >= 0"))
+    for name, lo, hi, what in checks:
         v = x[name]
         vals = list(v) if isinstance(v, ListConfig) else [v]
         _require(all(_is_number(y) and lo <= y <= hi for y in vals) and (not isinstance(v, ListConfig) or len(vals) == cfg.layers),
