@@ -45,11 +45,20 @@ class LearnedDistance:
         return torch.cat(out) if out else torch.zeros(0, device=s.device)
 
     @torch.no_grad()
-    def with_actions(self, i: int, s: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def with_actions(self, i: int, s: torch.Tensor, g: torch.Tensor, count: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, dim S), (N, dim goal_i) -> (N,), (N, dim action_i)``: the distances and the actions
-        ``pi_i(s, g)`` they were scored with (a caller that then acts on one of them needs no second pass)."""
-        a = self.pi(i, s, g)
-        return -self.Q(i, s, g, a), a
+        ``pi_i(s, g)`` they were scored with (a caller that then acts on one of them needs no second pass),
+        chunked. ``count=False``: not added to ``stats`` (a caller that counts per query, HAC-RRT's batches)."""
+        pi, Q = (self.pi, self.Q) if count else (self.agent.pi, lambda *a: self.agent.Q(*a, reduce=self.reduce))
+        d, acts = [], []
+        for j in range(0, s.shape[0], self.chunk):
+            sj, gj = s[j : j + self.chunk], g[j : j + self.chunk]
+            a = pi(i, sj, gj)
+            d.append(-Q(i, sj, gj, a))
+            acts.append(a)
+        if not d:
+            return torch.zeros(0, device=s.device), torch.zeros(0, device=s.device)
+        return torch.cat(d), torch.cat(acts)
 
     def to_many(self, i: int, states: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Distances from every state ``(M, dim S)`` to one goal ``(dim goal_i,)``: ``(M,)``."""

@@ -265,7 +265,8 @@ class HACRRT(Planner):
                 bs = [b for b, a in round_asks.items() if a.i == i]
                 sizes = [round_asks[b].s.shape[0] for b in bs]
                 t_pass = time.perf_counter()
-                d, a = self._pass(i, torch.cat([round_asks[b].s for b in bs]), torch.cat([round_asks[b].g for b in bs]))
+                d, a = self.dist.with_actions(i, torch.cat([round_asks[b].s for b in bs]),  # counted per query, at the ask
+                                              torch.cat([round_asks[b].g for b in bs]), count=False)
                 replies.update(zip(bs, zip(d.split(sizes), a.split(sizes))))
                 if B > 1:
                     share = (time.perf_counter() - t_pass) / len(bs)
@@ -287,16 +288,6 @@ class HACRRT(Planner):
             if each is not None:
                 each(b, p)
         return plans
-
-    def _pass(self, i: int, s: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """One batched answer to asks of layer i (chunked), not counted in ``dist.stats`` (asks are counted per query)."""
-        c = self.dist.chunk
-        with torch.no_grad():
-            parts = [self.dist.agent.pi(i, s[j : j + c], g[j : j + c]) for j in range(0, s.shape[0], c)]
-            a = torch.cat(parts) if parts else torch.zeros(0, device=s.device)
-            d = torch.cat([-self.dist.agent.Q(i, s[j : j + c], g[j : j + c], a[j : j + c], reduce=self.dist.reduce)
-                           for j in range(0, s.shape[0], c)]) if parts else torch.zeros(0, device=s.device)
-        return d, a
 
     def answer(self, steps):
         """Run a search generator (``_search``, ``_expand``, ``_nearest`` ...) to its end, answering each
