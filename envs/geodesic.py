@@ -3,16 +3,49 @@
 Shortest paths around polygonal walls bend only at convex wall corners, so the distance is
 computed on a visibility graph: corner-to-corner distances once (Floyd-Warshall), then for a
 query pair the direct segment if it is clear, else the best ``p -> corner a ~> corner b -> q``.
-Every step is a batched tensor operation over pairs, corners and wall rectangles.
+Every step is a batched array operation over pairs, corners and wall rectangles. The arrays are
+NumPy's (float64) inside and torch at the interface: a maze has a few rectangles and corners,
+and the planners ask for a few dozen pairs at a time, where each torch operation's fixed cost
+dominated (``bench/geodesic_speed.py``).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
-from envs.grid_maze import is_free, wall_rectangles
+from envs.grid_maze import wall_rectangles
 
 _EPS = 1e-6
+
+
+def _np(x) -> np.ndarray:
+    return (x.detach().cpu().double().numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype=np.float64))
+
+
+def _clear(p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``segments_clear`` on arrays: ``p, q (..., 2)``, the rectangles' corners ``lo, hi (R, 2)``.
+
+    Slab test per axis, laid out ``(R, M)`` with the M segments last: NumPy is slow on short last axes."""
+    shape = p.shape[:-1] if p.shape == q.shape else np.broadcast_shapes(p.shape[:-1], q.shape[:-1])
+    if p.shape != q.shape:
+        p, q = np.broadcast_to(p, (*shape, 2)), np.broadcast_to(q, (*shape, 2))
+    p, q = p.reshape(-1, 2), q.reshape(-1, 2)
+    enter = leave = None
+    for axis in (0, 1):
+        a, d = p[:, axis], q[:, axis] - p[:, axis]  # (M,)
+        flat = np.abs(d) < _EPS
+        has_flat = flat.any()
+        t1 = (lo[:, axis, None] - a) / (np.where(flat, 1.0, d) if has_flat else d)  # (R, M)
+        t2 = (hi[:, axis, None] - a) / (np.where(flat, 1.0, d) if has_flat else d)
+        t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
+        if has_flat:  # parallel to this axis: inside the slab for all t, or never
+            inside_slab = (a > lo[:, axis, None] + _EPS) & (a < hi[:, axis, None] - _EPS)
+            t_lo = np.where(flat, np.where(inside_slab, -np.inf, np.inf), t_lo)
+            t_hi = np.where(flat, np.where(inside_slab, np.inf, -np.inf), t_hi)
+        enter = np.maximum(t_lo, 0.0) if enter is None else np.maximum(enter, t_lo)
+        leave = np.minimum(t_hi, 1.0) if leave is None else np.minimum(leave, t_hi)
+    return ~((leave - enter) > _EPS).any(0).reshape(shape)
 
 
 def segments_clear(p: torch.Tensor, q: torch.Tensor, rects: torch.Tensor) -> torch.Tensor:
@@ -20,20 +53,8 @@ def segments_clear(p: torch.Tensor, q: torch.Tensor, rects: torch.Tensor) -> tor
 
     Touching a wall's edge or corner is allowed (the point agent can slide along walls).
     """
-    p = p.unsqueeze(-2)  # (..., 1, 2)
-    d = q.unsqueeze(-2) - p
-    lo, hi = rects[:, :2], rects[:, 2:]  # (R, 2)
-    flat = d.abs() < _EPS
-    safe_d = torch.where(flat, torch.ones_like(d), d)
-    t1 = (lo - p) / safe_d
-    t2 = (hi - p) / safe_d
-    inside_slab = (p > lo + _EPS) & (p < hi - _EPS)
-    inf = torch.full_like(t1, float("inf"))
-    t_lo = torch.where(flat, torch.where(inside_slab, -inf, inf), torch.minimum(t1, t2))
-    t_hi = torch.where(flat, torch.where(inside_slab, inf, -inf), torch.maximum(t1, t2))
-    enter = t_lo.amax(-1).clamp(min=0.0)
-    leave = t_hi.amin(-1).clamp(max=1.0)
-    return ~((leave - enter) > _EPS).any(-1)
+    r = _np(rects).reshape(-1, 4)
+    return torch.from_numpy(_clear(_np(p), _np(q), r[:, :2], r[:, 2:]))
 
 
 def convex_corners(walls: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
@@ -55,6 +76,10 @@ def convex_corners(walls: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
     return corners
 
 
+def _norm(x: np.ndarray) -> np.ndarray:
+    return np.sqrt((x * x).sum(-1))
+
+
 class GeodesicDistance:
     """``d(p, q)``: length of the shortest path from ``p`` to ``q`` that stays in free space.
 
@@ -62,7 +87,7 @@ class GeodesicDistance:
     ``__call__(p (N, 2), q (N, 2)) -> (N,)``; ``inf`` where either point lies in a wall.
     ``corner_margin > 0`` routes paths that far off the wall corners (slightly longer than the exact
     distance, but every path point is strictly inside free space): what an agent that follows the
-    path (``next_waypoint``, ``walk``) needs.
+    path (``next_waypoint``, ``walk``) needs. Results are float32 CPU tensors.
     """
 
     def __init__(self, walls: torch.Tensor, chunk_elems: int = 4_000_000, corner_margin: float = 0.0):
@@ -70,77 +95,86 @@ class GeodesicDistance:
         self.rects = wall_rectangles(walls)
         self.corners = convex_corners(walls, corner_margin)
         self.chunk_elems = chunk_elems
-        c = self.corners
-        dist = torch.cdist(c, c)
-        clear = segments_clear(c.unsqueeze(1).expand(-1, len(c), -1), c.unsqueeze(0).expand(len(c), -1, -1), self.rects)
-        graph = torch.where(clear, dist, torch.full_like(dist, float("inf")))
+        self._walls = walls.cpu().numpy().astype(bool)
+        r = self.rects.double().numpy()
+        self._lo, self._hi = r[:, :2], r[:, 2:]
+        c = self._c = self.corners.double().numpy().reshape(-1, 2)
+        dist = _norm(c[:, None] - c[None])
+        graph = np.where(_clear(np.broadcast_to(c[:, None], dist.shape + (2,)), np.broadcast_to(c[None], dist.shape + (2,)),
+                                self._lo, self._hi), dist, np.inf)
         for k in range(len(c)):  # Floyd-Warshall, one row/column at a time
-            graph = torch.minimum(graph, graph[:, k : k + 1] + graph[k : k + 1, :])
-        self.corner_dist = graph  # (C, C)
+            graph = np.minimum(graph, graph[:, k : k + 1] + graph[k : k + 1, :])
+        self._corner_dist = graph  # (C, C)
+        self.corner_dist = torch.from_numpy(graph).float()
 
-    def _to_corners(self, p: torch.Tensor) -> torch.Tensor:
+    # -- arrays inside ---------------------------------------------------------------------
+    def _free(self, p: np.ndarray) -> np.ndarray:
+        n_rows, n_cols = self._walls.shape
+        cell = np.floor(p).astype(np.int64)
+        inside = (cell[..., 0] >= 0) & (cell[..., 0] < n_rows) & (cell[..., 1] >= 0) & (cell[..., 1] < n_cols)
+        return inside & ~self._walls[cell[..., 0].clip(0, n_rows - 1), cell[..., 1].clip(0, n_cols - 1)]
+
+    def _to_corners(self, p: np.ndarray) -> np.ndarray:
         """``(N, 2) -> (N, C)`` straight distance to each visible corner, ``inf`` if hidden."""
-        c = self.corners
-        clear = segments_clear(p.unsqueeze(1).expand(-1, len(c), -1), c.unsqueeze(0).expand(len(p), -1, -1), self.rects)
-        d = torch.cdist(p, c)
-        return torch.where(clear, d, torch.full_like(d, float("inf")))
+        c = self._c
+        shape = (len(p), len(c), 2)
+        clear = _clear(np.broadcast_to(p[:, None], shape), np.broadcast_to(c[None], shape), self._lo, self._hi)
+        return np.where(clear, _norm(p[:, None] - c[None]), np.inf)
 
+    def _corners_to(self, q: np.ndarray) -> np.ndarray:
+        """``(N, 2) -> (N, C)``: path length from each corner to ``q``."""
+        return (self._corner_dist[None] + self._to_corners(q)[:, None]).min(-1)
+
+    def _query(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        direct = np.where(_clear(p, q, self._lo, self._hi), _norm(p - q), np.inf)
+        if len(self._c):
+            pa, qb = np.split(self._to_corners(np.concatenate([p, q])), 2)  # (N, C) each
+            via_b = (pa[:, :, None] + self._corner_dist[None]).min(1)  # (N, C): p ~> b
+            direct = np.minimum(direct, (via_b + qb).min(-1))
+        return np.where(self._free(p) & self._free(q), direct, np.inf)
+
+    def _next_waypoint(self, p: np.ndarray, q: np.ndarray, to_q: np.ndarray, skip: float) -> np.ndarray:
+        targets = np.concatenate([q[:, None], np.broadcast_to(self._c[None], (len(p), len(self._c), 2))], 1)  # (N, 1 + C, 2)
+        clear = _clear(np.broadcast_to(p[:, None], targets.shape), targets, self._lo, self._hi)
+        dist = _norm(targets - p[:, None])
+        pa = np.where(clear[:, 1:] & (dist[:, 1:] >= skip), dist[:, 1:], np.inf)
+        best = (pa + to_q).argmin(-1)
+        return np.where(clear[:, :1], q, self._c[best])
+
+    # -- torch at the interface -------------------------------------------------------------
     def __call__(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        p = torch.as_tensor(p, dtype=torch.float32).reshape(-1, 2)
-        q = torch.as_tensor(q, dtype=torch.float32).reshape(-1, 2)
+        p, q = _np(p).reshape(-1, 2), _np(q).reshape(-1, 2)
         if p.shape != q.shape:
             raise ValueError(f"p and q must hold the same number of points, got {tuple(p.shape)} and {tuple(q.shape)}")
-        n_c = max(len(self.corners), 1)
-        per = max(1, self.chunk_elems // (n_c * max(n_c, len(self.rects))))
+        n_c = max(len(self._c), 1)
+        per = max(1, self.chunk_elems // (n_c * max(n_c, len(self._lo))))
         out = [self._query(p[i : i + per], q[i : i + per]) for i in range(0, len(p), per)]
-        return torch.cat(out) if out else torch.zeros(0)
+        return torch.from_numpy(np.concatenate(out)).float() if out else torch.zeros(0)
 
-    def _query(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        direct = torch.where(
-            segments_clear(p, q, self.rects), (p - q).norm(dim=-1), torch.full((len(p),), float("inf"))
-        )
-        if len(self.corners):
-            pa, qb = self._to_corners(torch.cat([p, q])).split(len(p))  # (N, C) each
-            via_b = (pa.unsqueeze(-1) + self.corner_dist.unsqueeze(0)).amin(1)  # (N, C): p ~> b
-            direct = torch.minimum(direct, (via_b + qb).amin(-1))
-        blocked = ~(is_free(self.walls, p) & is_free(self.walls, q))
-        return torch.where(blocked, torch.full_like(direct, float("inf")), direct)
-
-    def _corners_to(self, q: torch.Tensor) -> torch.Tensor:
-        """``(N, 2) -> (N, C)``: path length from each corner to ``q``."""
-        return (self.corner_dist.unsqueeze(0) + self._to_corners(q).unsqueeze(1)).amin(-1)
-
-    def next_waypoint(self, p: torch.Tensor, q: torch.Tensor, skip: float = 1e-4,
-                      corners_to_q: torch.Tensor | None = None) -> torch.Tensor:
+    def next_waypoint(self, p: torch.Tensor, q: torch.Tensor, skip: float = 1e-4) -> torch.Tensor:
         """First point after ``p`` on the shortest path ``p -> q``: ``q`` itself where it is in
         sight, else the first corner. ``(N, 2), (N, 2) -> (N, 2)``; corners within ``skip`` of ``p``
-        are passed (the path is already there). ``corners_to_q``: ``_corners_to(q)``, if the caller
-        keeps it."""
-        if not len(self.corners):
+        are passed (the path is already there)."""
+        if not len(self._c):
             return q.clone()
-        targets = torch.cat([q.unsqueeze(1), self.corners.unsqueeze(0).expand(len(p), -1, -1)], 1)  # (N, 1 + C, 2)
-        clear = segments_clear(p.unsqueeze(1).expand_as(targets), targets, self.rects)
-        dist = (targets - p.unsqueeze(1)).norm(dim=-1)
-        pa = torch.where(clear[:, 1:] & (dist[:, 1:] >= skip), dist[:, 1:], torch.full_like(dist[:, 1:], float("inf")))
-        to_q = self._corners_to(q) if corners_to_q is None else corners_to_q
-        best = (pa + to_q).argmin(-1)
-        return torch.where(clear[:, :1], q, self.corners[best])
+        p2, q2 = _np(p), _np(q)
+        return torch.from_numpy(self._next_waypoint(p2, q2, self._corners_to(q2), skip)).float()
 
     def walk(self, p: torch.Tensor, q: torch.Tensor, length: torch.Tensor | float) -> torch.Tensor:
         """The point ``length`` along the shortest path from ``p`` toward ``q`` (``q`` if the path is
         shorter). ``(N, 2), (N, 2), (N,) | float -> (N, 2)``."""
-        cur = p.clone()
-        left = torch.as_tensor(length, dtype=p.dtype, device=p.device).expand(len(p)).clone()
-        to_q = self._corners_to(q) if len(self.corners) else None
-        for _ in range(len(self.corners) + 1):
+        cur, q2 = _np(p).copy(), _np(q)
+        left = np.broadcast_to(_np(length), (len(cur),)).copy()
+        to_q = self._corners_to(q2) if len(self._c) else None
+        for _ in range(len(self._c) + 1):
             active = left > 0
-            if not bool(active.any()):
+            if not active.any():
                 break
-            w = self.next_waypoint(cur, q, corners_to_q=to_q)
-            seg = (w - cur).norm(dim=-1)
-            frac = torch.where(seg > left, left / seg.clamp(min=1e-12), torch.ones_like(seg))
-            nxt = cur + (w - cur) * frac.unsqueeze(-1)
-            cur = torch.where(active.unsqueeze(-1), nxt, cur)
-            at_q = (w == q).all(-1)
-            left = torch.where(active & ~at_q, left - seg, torch.zeros_like(left))
-        return cur
+            w = self._next_waypoint(cur, q2, to_q, 1e-4) if len(self._c) else q2
+            seg = _norm(w - cur)
+            frac = np.where(seg > left, left / np.maximum(seg, 1e-12), 1.0)
+            nxt = cur + (w - cur) * frac[:, None]
+            cur = np.where(active[:, None], nxt, cur)
+            at_q = (w == q2).all(-1)
+            left = np.where(active & ~at_q, left - seg, 0.0)
+        return torch.from_numpy(cur).float()

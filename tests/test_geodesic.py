@@ -4,8 +4,8 @@ import math
 import pytest
 import torch
 
-from envs.geodesic import GeodesicDistance
-from envs.grid_maze import FOUR_ROOMS, is_free, parse_maze, sample_free
+from envs.geodesic import GeodesicDistance, segments_clear
+from envs.grid_maze import FOUR_ROOMS, is_free, parse_maze, sample_free, wall_rectangles
 
 
 @pytest.fixture(scope="module")
@@ -78,3 +78,30 @@ def test_between_euclidean_and_a_fine_grid_path(geo):
         assert d[k] <= ref + 1e-4  # exact geodesic is never longer than a grid path
         assert d[k] >= 0.9 * ref - 0.5  # and the grid path is only a little longer
     assert bool(is_free(walls, p).all())
+
+
+def test_segments_clear_on_hand_made_segments():
+    walls = parse_maze(FOUR_ROOMS)  # (row, col): wall cells (0, 5), (1, 5) and row 5 at columns 0 and 2-5, among others
+    rects = wall_rectangles(walls)
+    p = torch.tensor([[0.5, 5.0], [0.5, 4.5], [0.5, 0.5], [4.5, 2.5], [4.5, 2.2], [4.5, 0.5]])
+    q = torch.tensor([[1.5, 5.0], [0.5, 5.5], [3.5, 3.5], [6.5, 2.5], [6.5, 3.1], [5.5, 1.5]])
+    # along a wall's edge (touching is allowed), into that wall, diagonally in a room, axis-parallel across
+    # the wall of row 5, diagonally across it, and through the corner point (5, 1) of wall cell (5, 0) only
+    assert segments_clear(p, q, rects).tolist() == [True, False, True, False, False, True]
+
+
+def test_segments_clear_agrees_with_dense_sampling_of_the_segment():
+    walls = parse_maze(FOUR_ROOMS)
+    rects = wall_rectangles(walls)
+    g = torch.Generator().manual_seed(3)
+    p, q = torch.rand(400, 2, generator=g) * 11, torch.rand(400, 2, generator=g) * 11
+    q[:100, 0] = p[:100, 0]  # a quarter parallel to an axis (the slab test's special case)
+    clear = segments_clear(p, q, rects)
+    t = torch.linspace(0, 1, 4001).view(-1, 1, 1)
+    pts = p + t * (q - p)  # (T, N, 2)
+    lo, hi = rects[:, :2], rects[:, 2:]
+    depth = torch.minimum(pts.unsqueeze(-2) - lo, hi - pts.unsqueeze(-2)).amin(-1)  # (T, N, R): > 0 inside a rectangle
+    enters = depth.amax(-1).amax(0)  # the deepest any sample goes into a wall
+    assert not bool((clear & (enters > 1e-3)).any())  # a clear segment never enters a wall
+    assert float((~clear & (enters <= 0)).float().mean()) < 0.01  # a blocked one does (sampling may miss a clip)
+    assert 0.2 < float(clear.float().mean()) < 0.8
