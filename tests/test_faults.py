@@ -114,7 +114,7 @@ def test_sigterm_ends_with_one_line_and_exit_code_143(tmp_path, signum, code):
         time.sleep(1.0)
         assert not (ckpt / "last.pt").exists()  # no periodic checkpoint in this run
         proc.send_signal(signum)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=180)  # a hang guard: 60 s was once too short with an ant training on both cores
     finally:
         if proc.poll() is None:
             proc.kill()
