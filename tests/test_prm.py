@@ -6,16 +6,22 @@ it). A hop costs ``d + 1`` actions (the reaching one included). Nodes sit 2 apar
 adjacent nodes cost 3 (< max_dist 4, an edge), nodes 4 apart cost 5 (no edge).
 """
 
+from pathlib import Path
+
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from analysis.evaluate_run import make_planner
 from envs import keys
 from envs.point_maze import PointMazeEnv
+from hac.oracle import OracleAgent
 from planners.base import Budget, BudgetClock, PlanningContext, Status
 from planners.prm import BufferPRM
 from tests.helpers import plane_agent
+from tests.mazes import HELD_OUT
 
 NODES = torch.tensor([[2.5, 0.5], [2.5, 2.5], [2.5, 4.5], [2.5, 6.5], [2.5, 8.5]])
 
@@ -74,8 +80,6 @@ def test_the_roadmap_is_built_under_the_budget_and_finished_by_later_solves(prm)
 
 
 def _oracle_prm(n_nodes: int = 200, **kw):
-    from hac.oracle import OracleAgent
-
     env = PointMazeEnv(num_envs=1, seed=0)
     agent = OracleAgent(env, 3, 5, buffer_states=200, seed=1)
     return env, agent, BufferPRM(n_nodes=n_nodes, max_dist=4.0, **kw).setup(PlanningContext(agent, goal_valid=env.is_free))
@@ -215,3 +219,32 @@ def test_pruning_by_reach_keeps_the_oracle_roadmap_and_its_plans_with_fewer_crit
     for x, y in zip(full.solve_many(starts, goals, budget=budget, rng=torch.Generator()),
                     pruned.solve_many(starts, goals, budget=budget, rng=torch.Generator())):
         assert x.status == y.status and torch.allclose(x.waypoints, y.waypoints) and x.cost == pytest.approx(y.cost, abs=1e-4)
+
+
+def _shipped_prm(env, agent, *overrides: str):
+    with initialize_config_dir(str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        cfg = compose("evaluate", overrides=["planner=prm", *overrides]).planner
+    return make_planner(cfg).setup(PlanningContext(agent, goal_valid=env.is_free))
+
+
+@pytest.mark.parametrize("maze", ["four_rooms_x5", *sorted(HELD_OUT)])
+def test_the_shipped_prm_plans_exactly_on_held_out_mazes_and_the_55x55_four_rooms(maze):
+    """planner=prm as shipped (sparsified, pruned by reach), on the oracle's buffer of 2000 states: 12
+    uniform pairs a maze all get exact plans, each hop in free space and an edge by layer 0's distance.
+    The 55x55 maze takes every drawn state as a node (``sparsify=null``, as conf/planner/prm.yaml says):
+    sparsified, with edges under 4 of layer 0's actions, its roadmap fell apart (15 of 30 cross-room
+    plans approximate)."""
+    big = maze == "four_rooms_x5"
+    env = PointMazeEnv(resize_factor=5, num_envs=1, seed=0) if big else PointMazeEnv(maze=HELD_OUT[maze], num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 7 if big else 5, buffer_states=2000, seed=1)
+    prm = _shipped_prm(env, agent, *(["planner.sparsify=null"] if big else []))
+    prm.prepare(torch.Generator().manual_seed(0))
+    starts, goals = env.sample_free(2 * 12, torch.Generator().manual_seed(5)).reshape(2, 12, 2)
+    plans = prm.solve_many(agent.spaces.f_goal_to_state(starts), goals, budget=Budget(max_time=None, max_iterations=100),
+                           rng=torch.Generator().manual_seed(0))
+    for s, g, plan in zip(starts, goals, plans):
+        assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist())
+        pts = torch.cat([s[None], plan.waypoints])
+        assert bool(env.is_free(pts).all())
+        steps = prm._steps(prm.dist(0, agent.spaces.f_goal_to_state(pts[:-1]), pts[1:]))
+        assert bool((steps < prm.max_dist).all()), (maze, steps)

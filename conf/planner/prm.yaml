@@ -9,7 +9,10 @@ pairs_per_iteration: 65536  # roadmap distances per budget iteration (its nodes 
 sparsify: 1.1           # ours (after Sparse Graphical Memory): a buffer state joins the roadmap only if no node is within this
                         # many actions of it both ways (two trained FourRooms runs: 67-72 of 1000 states kept, the roadmap 5-10x
                         # faster, success 0.94 / 0.92 against 0.92 / 0.94 with all; 1.5 kept 45-53 and lost 12 points on one);
-                        # null: every drawn state is a node (SoRB)
+                        # null: every drawn state is a node (SoRB). On a maze far larger than layer 0's reach use null: on the
+                        # oracle's 55x55 FourRooms 1.1 kept 419 of 1000 states and the roadmap fell apart at max_dist 4 (15 of
+                        # 30 cross-room plans approximate; null: 30 exact, max_dist 4.5: 30 exact but trained FourRooms .92
+                        # against .94 on 200 pairs)
 sparsify_chunk: 128     # candidates per batched pass while sparsifying
 prune_by_reach: true    # ours: the critic scores only pairs the env's speed limit lets be an edge (max_dist x one action's reach, per
                         # axis): the oracle's 55x55 FourRooms roadmap in 2.2 s instead of 84 s, the same plans; trained FourRooms
