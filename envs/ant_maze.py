@@ -93,7 +93,8 @@ class AntMazeEnv(EnvBase):
     """``num_envs`` ants in ``maze``; see the module docstring.
 
     ``pairs``: how starts and goals are drawn at a reset: ``rooms`` (HAC's four rooms: the goal in a
-    random room, the ant starting in another) or ``uniform`` (both anywhere in free space).
+    random room, the ant starting in another), ``uniform`` (both anywhere in free space) or ``mixed``
+    (each pair drawn one way or the other with equal odds).
     ``start_margin`` / ``goal_margin``: how close (m) to a cell's edge a start / goal may be drawn
     (an ant's legs reach about 1 m from its torso). ``frame_skip``: MuJoCo steps of ``timestep`` seconds
     per action; the defaults (RK4, 0.02 s x 15 = 0.3 s) are HAC's ant's, twice as fast to simulate as
@@ -169,8 +170,8 @@ class AntMazeEnv(EnvBase):
         self.walls = parse_maze(self.rows)  # (n_rows, n_cols) bool, on the CPU
         self.rooms = room_labels(self.rows)
         self._geodesic: MetricGeodesic | None = None
-        if pairs == "rooms" and int(self.rooms.max()) < 1:
-            raise ValueError("pairs='rooms' needs a maze with at least two rooms; use pairs='uniform'")
+        if pairs in ("rooms", "mixed") and int(self.rooms.max()) < 1:
+            raise ValueError(f"pairs={pairs!r} needs a maze with at least two rooms; use pairs='uniform'")
         # not "self.frame_skip": TorchRL wraps an env with that attribute in a step-repeating transform
         self.max_steps, self.mujoco_steps, self.pairs = max_steps, frame_skip, pairs
         self.start_margin, self.goal_margin = start_margin, goal_margin
@@ -250,7 +251,17 @@ class AntMazeEnv(EnvBase):
         """``n`` (start, goal) pairs, ``(n, 2), (n, 2)``, drawn as ``pairs`` says."""
         g = generator or self.rng
         if self.pairs == "uniform":
-            return self.sample_free(n, g, self.start_margin), self.sample_free(n, g, self.goal_margin)
+            return self._uniform_pairs(n, g)
+        if self.pairs == "mixed":
+            (s_r, g_r), (s_u, g_u) = self._room_pairs(n, g), self._uniform_pairs(n, g)
+            room = (torch.rand(n, generator=g) < 0.5).unsqueeze(-1)
+            return torch.where(room, s_r, s_u), torch.where(room, g_r, g_u)
+        return self._room_pairs(n, g)
+
+    def _uniform_pairs(self, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.sample_free(n, g, self.start_margin), self.sample_free(n, g, self.goal_margin)
+
+    def _room_pairs(self, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         n_rooms = int(self.rooms.max()) + 1
         goal_room = torch.randint(n_rooms, (n,), generator=g)
         start_room = (goal_room + torch.randint(1, n_rooms, (n,), generator=g)) % n_rooms  # any other room

@@ -145,6 +145,22 @@ def test_room_pairs_start_and_goal_in_different_rooms(env):
     assert bool(((frac >= env.start_margin - 1e-4) & (frac <= CELL - env.start_margin + 1e-4)).all())
 
 
+def test_mixed_pairs_are_half_room_pairs_half_uniform():
+    """``pairs="mixed"``: each pair a room pair or a uniform one with equal odds, so the share of pairs
+    within one room is half the uniform draw's (room pairs never share a room)."""
+    def same_room(e, n=2000):
+        s, g = e.sample_pairs(n, torch.Generator().manual_seed(2))
+        room = lambda xy: e.rooms[tuple(e.xy_to_cell(xy).floor().long().T)]  # noqa: E731
+        assert bool(e.is_free(s).all()) and bool(e.is_free(g).all())
+        return float((room(s) == room(g)).float().mean())
+
+    uniform, mixed, rooms = (same_room(AntMazeEnv(num_envs=1, pairs=p, seed=0)) for p in ("uniform", "mixed", "rooms"))
+    assert rooms == 0.0 and uniform > 0.15
+    assert abs(mixed - uniform / 2) < 0.04, (mixed, uniform)
+    with pytest.raises(ValueError, match="needs a maze with at least two rooms"):
+        AntMazeEnv(maze=["111", "101", "111"], num_envs=1, pairs="mixed")
+
+
 def test_partial_reset_touches_only_masked_envs(env):
     td = env.reset()
     nxt = env.step(td.set(keys.ACTION, torch.ones(3, 8)))["next"]

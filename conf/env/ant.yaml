@@ -24,8 +24,8 @@ env:
   fail_height: null         # ... or the torso rises above this (m; null: never), as Gymnasium's healthy_z_range
   goal_threshold: 0.5       # m, on x and y
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
-  pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere
-  test_pairs: null          # the test pairs' draw (rooms | uniform); null: as pairs (train on uniform, test on rooms: a curriculum)
+  pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere; mixed: half each
+  test_pairs: null          # the test pairs' draw (rooms | uniform | mixed); null: as pairs (train on uniform, test on rooms: a curriculum)
   start_margin: 1.0         # m a start keeps from its cell's edges
   goal_margin: 0.5
   max_speed: 1.0            # m/s a torso can reach: bounds how far a relative subgoal may lie
