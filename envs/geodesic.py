@@ -45,7 +45,7 @@ def _clear(p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.n
             t_hi = np.where(flat, np.where(inside_slab, np.inf, -np.inf), t_hi)
         enter = np.maximum(t_lo, 0.0) if enter is None else np.maximum(enter, t_lo)
         leave = np.minimum(t_hi, 1.0) if leave is None else np.minimum(leave, t_hi)
-    return ~((leave - enter) > _EPS).any(0).reshape(shape)
+    return np.asarray(~((leave - enter) > _EPS).any(0)).reshape(shape)
 
 
 def segments_clear(p: torch.Tensor, q: torch.Tensor, rects: torch.Tensor) -> torch.Tensor:

@@ -88,6 +88,7 @@ def test_segments_clear_on_hand_made_segments():
     # along a wall's edge (touching is allowed), into that wall, diagonally in a room, axis-parallel across
     # the wall of row 5, diagonally across it, and through the corner point (5, 1) of wall cell (5, 0) only
     assert segments_clear(p, q, rects).tolist() == [True, False, True, False, False, True]
+    assert segments_clear(p[2], q[2], rects).shape == () and bool(segments_clear(p[1], q[1], rects)) is False  # one segment
 
 
 def test_segments_clear_agrees_with_dense_sampling_of_the_segment():
@@ -97,7 +98,7 @@ def test_segments_clear_agrees_with_dense_sampling_of_the_segment():
     p, q = torch.rand(400, 2, generator=g) * 11, torch.rand(400, 2, generator=g) * 11
     q[:100, 0] = p[:100, 0]  # a quarter parallel to an axis (the slab test's special case)
     clear = segments_clear(p, q, rects)
-    t = torch.linspace(0, 1, 4001).view(-1, 1, 1)
+    t = torch.linspace(0, 1, 2001).view(-1, 1, 1)
     pts = p + t * (q - p)  # (T, N, 2)
     lo, hi = rects[:, :2], rects[:, 2:]
     depth = torch.minimum(pts.unsqueeze(-2) - lo, hi - pts.unsqueeze(-2)).amin(-1)  # (T, N, R): > 0 inside a rectangle

@@ -246,5 +246,5 @@ def test_the_shipped_prm_plans_exactly_on_held_out_mazes_and_the_55x55_four_room
         assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist())
         pts = torch.cat([s[None], plan.waypoints])
         assert bool(env.is_free(pts).all())
-        steps = prm._steps(prm.dist(0, agent.spaces.f_goal_to_state(pts[:-1]), pts[1:]))
+        steps = prm._steps(prm.dist(0, agent.spaces.f_goal_to_state(pts[:-1]), prm._targets(pts[1:])))
         assert bool((steps < prm.max_dist).all()), (maze, steps)
