@@ -36,8 +36,9 @@ def _clear(p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.n
         a, d = p[:, axis], q[:, axis] - p[:, axis]  # (M,)
         flat = np.abs(d) < _EPS
         has_flat = flat.any()
-        t1 = (lo[:, axis, None] - a) / (np.where(flat, 1.0, d) if has_flat else d)  # (R, M)
-        t2 = (hi[:, axis, None] - a) / (np.where(flat, 1.0, d) if has_flat else d)
+        safe_d = np.where(flat, 1.0, d) if has_flat else d
+        t1 = (lo[:, axis, None] - a) / safe_d  # (R, M)
+        t2 = (hi[:, axis, None] - a) / safe_d
         t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
         if has_flat:  # parallel to this axis: inside the slab for all t, or never
             inside_slab = (a > lo[:, axis, None] + _EPS) & (a < hi[:, axis, None] - _EPS)
