@@ -94,7 +94,9 @@ class AntMazeEnv(EnvBase):
 
     ``pairs``: how starts and goals are drawn at a reset: ``rooms`` (HAC's four rooms: the goal in a
     random room, the ant starting in another), ``uniform`` (both anywhere in free space) or ``mixed``
-    (each pair drawn one way or the other with equal odds).
+    (each pair drawn one way or the other with equal odds). ``switch_pairs_at``: once this env has
+    taken that many env steps (each of its envs' steps counted; ``env_steps``), resets draw
+    ``switch_pairs_to`` pairs instead: a curriculum (e.g. uniform pairs first, then room pairs).
     ``start_margin`` / ``goal_margin``: how close (m) to a cell's edge a start / goal may be drawn
     (an ant's legs reach about 1 m from its torso). ``frame_skip``: MuJoCo steps of ``timestep`` seconds
     per action; the defaults (RK4, 0.02 s x 15 = 0.3 s) are HAC's ant's, twice as fast to simulate as
@@ -122,6 +124,8 @@ class AntMazeEnv(EnvBase):
         frame_skip: int = 15,
         timestep: float = 0.02,
         pairs: str = "rooms",
+        switch_pairs_at: int | None = None,
+        switch_pairs_to: str = "rooms",
         start_margin: float = 1.0,
         goal_margin: float = 0.5,
         max_speed: float = 1.0,
@@ -147,6 +151,10 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {list(subgoal_threshold)}")
         if pairs not in PAIRS:
             raise ValueError(f"pairs must be one of {PAIRS}, got {pairs!r}")
+        if switch_pairs_to not in PAIRS:
+            raise ValueError(f"switch_pairs_to must be one of {PAIRS}, got {switch_pairs_to!r}")
+        if switch_pairs_at is not None and (not isinstance(switch_pairs_at, int) or switch_pairs_at < 0):
+            raise ValueError(f"switch_pairs_at must be null or an integer >= 0 (env steps), got {switch_pairs_at!r}")
         if not cell > 0:
             raise ValueError(f"cell must be > 0 m, got {cell}")
         self.cell = float(cell)
@@ -170,10 +178,13 @@ class AntMazeEnv(EnvBase):
         self.walls = parse_maze(self.rows)  # (n_rows, n_cols) bool, on the CPU
         self.rooms = room_labels(self.rows)
         self._geodesic: MetricGeodesic | None = None
-        if pairs in ("rooms", "mixed") and int(self.rooms.max()) < 1:
-            raise ValueError(f"pairs={pairs!r} needs a maze with at least two rooms; use pairs='uniform'")
+        for name, p in (("pairs", pairs), ("switch_pairs_to", None if switch_pairs_at is None else switch_pairs_to)):
+            if p in ("rooms", "mixed") and int(self.rooms.max()) < 1:
+                raise ValueError(f"{name}={p!r} needs a maze with at least two rooms; use {name}='uniform'")
         # not "self.frame_skip": TorchRL wraps an env with that attribute in a step-repeating transform
         self.max_steps, self.mujoco_steps, self.pairs = max_steps, frame_skip, pairs
+        self.switch_pairs_at, self.switch_pairs_to = switch_pairs_at, switch_pairs_to
+        self.env_steps = 0  # env steps taken (all envs'); a resumed run's trainer sets where it starts
         self.start_margin, self.goal_margin = start_margin, goal_margin
         self.model = build_model(self.rows, self.cell)
         self.model.actuator_gear[:, 0] = gear
@@ -248,15 +259,21 @@ class AntMazeEnv(EnvBase):
         return self._sample_in_cells(pick, self.goal_margin if margin is None else margin, g)
 
     def sample_pairs(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``n`` (start, goal) pairs, ``(n, 2), (n, 2)``, drawn as ``pairs`` says."""
-        g = generator or self.rng
-        if self.pairs == "uniform":
+        """``n`` (start, goal) pairs, ``(n, 2), (n, 2)``, drawn as ``current_pairs`` says."""
+        g, pairs = generator or self.rng, self.current_pairs
+        if pairs == "uniform":
             return self._uniform_pairs(n, g)
-        if self.pairs == "mixed":
+        if pairs == "mixed":
             (s_r, g_r), (s_u, g_u) = self._room_pairs(n, g), self._uniform_pairs(n, g)
             room = (torch.rand(n, generator=g) < 0.5).unsqueeze(-1)
             return torch.where(room, s_r, s_u), torch.where(room, g_r, g_u)
         return self._room_pairs(n, g)
+
+    @property
+    def current_pairs(self) -> str:
+        """How resets draw pairs now: ``pairs``, or ``switch_pairs_to`` from ``switch_pairs_at`` env steps on."""
+        switched = self.switch_pairs_at is not None and self.env_steps >= self.switch_pairs_at
+        return self.switch_pairs_to if switched else self.pairs
 
     def _uniform_pairs(self, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         return self.sample_free(n, g, self.start_margin), self.sample_free(n, g, self.goal_margin)
@@ -371,6 +388,7 @@ class AntMazeEnv(EnvBase):
             mujoco.mj_step(self.model, d, nstep=self.mujoco_steps)
             self._qpos[i], self._qvel[i] = d.qpos, d.qvel
         self._steps += 1
+        self.env_steps += len(self._data)
         s = self._state()
         success = reached(s[:, :2], self._goal, self.spaces.goal_threshold.cpu())
         fell = flipped(s[:, : self.model.nq], self.fail_up, self.fail_height) & ~success

@@ -64,11 +64,26 @@ class EnvSpec:
     device: str = "cpu"
 
     def build(self, num_envs: int, seed: int, test: bool = False):
-        """The batched env; ``test``: the one test pairs are drawn from (``test_pairs`` when set)."""
+        """The batched env; ``test``: the one test pairs are drawn from: ``test_pairs`` when set, else
+        the pairs a switch (``switch_pairs_at``) leads to, else ``pairs``; a test env never switches."""
         settings = dict(self.settings)
-        if test and settings.get("test_pairs") is not None:
-            settings["pairs"] = settings["test_pairs"]
+        if test:
+            if settings.pop("switch_pairs_at", None) is not None:
+                settings["pairs"] = settings.get("switch_pairs_to", "rooms")
+            settings.pop("switch_pairs_to", None)
+            if settings.get("test_pairs") is not None:
+                settings["pairs"] = settings["test_pairs"]
         return build_env(self.name, settings, num_envs, self.max_steps, seed, self.device)
+
+    def for_worker(self, start_step: int, workers: int) -> EnvSpec:
+        """The spec of one of ``workers`` collector workers that share a run's envs from its env step
+        ``start_step`` on: each counts only its own env steps, so a pairs switch (``switch_pairs_at``,
+        the run's env steps) comes at its share of those still to go."""
+        at = self.settings.get("switch_pairs_at")
+        if at is None:
+            return self
+        left = max(0, int(at) - int(start_step))
+        return dataclasses.replace(self, settings={**self.settings, "switch_pairs_at": -(-left // int(workers))})
 
     def with_max_steps(self, max_steps: int) -> EnvSpec:
         return dataclasses.replace(self, max_steps=int(max_steps))

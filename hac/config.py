@@ -95,6 +95,9 @@ def _check_env(e: DictConfig) -> None:
         _require(len(thr) == 5 and all(x > 0 for x in thr),
                  f"env.subgoal_threshold must be 5 positive values (x, y, z, vx, vy), got {thr!r}")
         _require(e.pairs in PAIRS, f"env.pairs must be one of {PAIRS}, got {e.pairs!r}")
+        at, to = e.get("switch_pairs_at"), e.get("switch_pairs_to", "rooms")
+        _require(at is None or (_is_int(at) and at >= 0), f"env.switch_pairs_at must be null or an integer >= 0 (env steps), got {at!r}")
+        _require(to in PAIRS, f"env.switch_pairs_to must be one of {PAIRS}, got {to!r}")
         tp = e.get("test_pairs")
         _require(tp is None or tp in PAIRS, f"env.test_pairs must be null (as env.pairs) or one of {PAIRS}, got {tp!r}")
         _require(e.max_speed > 0, f"env.max_speed must be > 0 (m/s), got {e.max_speed!r}")

@@ -132,7 +132,11 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
 
     kind, workers = cfg.train.collector, int(cfg.train.get("collector_workers", 1))
     if kind == "sync":
-        return lambda start_step: collectors.sync_collection(env, policy, frames_per_batch)
+        def make_sync(start_step: int):
+            if hasattr(env, "env_steps"):  # a pairs switch counts the run's env steps, a resumed run's too
+                env.env_steps = int(start_step)
+            return collectors.sync_collection(env, policy, frames_per_batch)
+        return make_sync
     if kind not in ("async", "ray"):
         raise ValueError(f"train.collector must be 'sync', 'async' or 'ray', got {kind!r}")
     spec, seed = acting_spec(cfg, device="cpu"), int(cfg.seed)  # the closure holds these, not the config
@@ -141,9 +145,10 @@ def make_collector_factory(cfg: DictConfig, env, policy: HierarchicalPolicy, fra
 
     def make(start_step: int):
         seeds = [seed + 1_000 + int(start_step) + 100_003 * w for w in range(workers)]
+        spec_now = dataclasses.replace(spec, env=spec.env.for_worker(start_step, workers))
         if ray_args is None:
-            return collectors.async_collection(spec, policy, seeds, per_worker, frames)
-        return collectors.ray_collection(spec, policy, seeds, per_worker, frames, **ray_args)
+            return collectors.async_collection(spec_now, policy, seeds, per_worker, frames)
+        return collectors.ray_collection(spec_now, policy, seeds, per_worker, frames, **ray_args)
     return make
 
 

@@ -228,6 +228,69 @@ def test_test_pairs_draw_the_test_envs_pairs_apart_from_training(conf_dir):
     assert make_env(cfg, 1, 0, test=True).pairs == "rooms"
 
 
+def _room_pairs_share(env, starts, goals) -> float:
+    room = lambda xy: env.rooms[tuple(env.xy_to_cell(xy).floor().long().T)]  # noqa: E731
+    return float((room(starts) != room(goals)).float().mean())
+
+
+def test_a_pairs_switch_draws_uniform_pairs_then_room_pairs_from_its_env_step_on():
+    """``switch_pairs_at``: a curriculum; the env counts its envs' steps and its resets (and
+    ``sample_pairs``) draw ``switch_pairs_to`` pairs from that many on."""
+    env = AntMazeEnv(num_envs=4, pairs="uniform", switch_pairs_at=8, switch_pairs_to="rooms", seed=0)
+    draw = lambda: env.sample_pairs(1000, torch.Generator().manual_seed(1))  # noqa: E731
+    td = env.reset()
+    assert env.current_pairs == "uniform" and _room_pairs_share(env, *draw()) < 0.85  # uniform: many share a room
+    td = env.step(td.set(keys.ACTION, torch.zeros(4, 8)))["next"]
+    assert env.env_steps == 4 and env.current_pairs == "uniform"
+    env.step(td.set(keys.ACTION, torch.zeros(4, 8)))
+    assert env.env_steps == 8 and env.current_pairs == "rooms" and _room_pairs_share(env, *draw()) == 1.0
+    for _ in range(5):  # the resets draw room pairs now: the ant starts in another room than its goal's
+        out = env.reset()
+        assert _room_pairs_share(env, out[keys.ACHIEVED_GOAL], out[keys.DESIRED_GOAL]) == 1.0
+    never = AntMazeEnv(num_envs=1, pairs="uniform", seed=0)
+    never.env_steps = 10**9
+    assert never.current_pairs == "uniform"
+    with pytest.raises(ValueError, match="switch_pairs_to='rooms' needs a maze with at least two rooms"):
+        AntMazeEnv(maze=["111", "101", "111"], num_envs=1, pairs="uniform", switch_pairs_at=10)
+
+
+def test_a_pairs_switch_counts_the_runs_env_steps_across_workers_and_resumes_and_never_reaches_the_test_env(
+        conf_dir, monkeypatch):
+    """Each collector worker counts only its own envs' steps, from zero at the (resumed) run's start:
+    its switch comes at its share of the run's env steps still to go. The sync collector's env counts
+    from the start step. The test env draws the pairs the switch leads to (or ``test_pairs``)."""
+    from hac import collectors
+    from hac.factory import make_agent, make_collector_factory, make_env, make_policy
+
+    over = ["env=ant", "env.pairs=uniform", "env.switch_pairs_at=500000", "train.num_envs=4"]
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=[*over, "train.collector_workers=2"])
+        sync_cfg = compose("train", overrides=[*over, "train.collector=sync"])
+        tp_cfg = compose("train", overrides=[*over, "env.test_pairs=mixed"])
+    env = make_env(cfg, 4, 0)
+    test_env = make_env(cfg, 1, 0, test=True)
+    assert (env.pairs, env.switch_pairs_at) == ("uniform", 500_000)
+    assert (test_env.pairs, test_env.switch_pairs_at) == ("rooms", None)
+    assert make_env(tp_cfg, 1, 0, test=True).pairs == "mixed"
+    policy = make_policy(cfg, make_agent(cfg, env.spaces, 0), 0)
+    seen = []
+    monkeypatch.setattr(collectors, "async_collection", lambda spec, *a: seen.append(spec.env.settings["switch_pairs_at"]))
+    make = make_collector_factory(cfg, env, policy, 2800)
+    for start in (0, 100_001, 600_000):
+        make(start)
+    assert seen == [250_000, 200_000, 0]  # ceil((500k - start) / 2 workers), never below zero
+    assert cfg.env.switch_pairs_at == 500_000  # the run's own spec is left as it was
+    sync_env = make_env(sync_cfg, 4, 0)
+    collection = make_collector_factory(sync_cfg, sync_env, make_policy(sync_cfg, make_agent(sync_cfg, sync_env.spaces, 0), 0),
+                                        2800)(499_996)
+    try:
+        assert sync_env.env_steps == 499_996 and sync_env.current_pairs == "uniform"
+        next(iter(collection.collector))  # 2800 frames: past the switch
+        assert sync_env.env_steps > 500_000 and sync_env.current_pairs == "rooms"
+    finally:
+        collection.close()
+
+
 def test_smoke_training_writes_and_resumes_a_checkpoint(conf_dir, tmp_path):
     tiny = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50", "train.steps_per_batch=50",
             "train.total_steps=400", "train.learning_starts=100", "train.eval_every=400", "train.eval_episodes=2",

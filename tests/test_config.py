@@ -55,6 +55,8 @@ def test_debug_config_shrinks_the_run(conf_dir):
     ("env=ant env.gear=0", "env.gear must be > 0"),
     ("env=ant env.fail_up=1.5", "env.fail_up must be in [-1, 1)"),
     ("env=ant env.test_pairs=doors", "env.test_pairs must be null (as env.pairs) or one of"),
+    ("env=ant env.switch_pairs_to=doors", "env.switch_pairs_to must be one of"),
+    ("env=ant env.switch_pairs_at=-5", "env.switch_pairs_at must be null or an integer >= 0 (env steps), got -5"),
     ("env=ant env.fail_height=0.2", "env.fail_height must be null or above"),
     ("agent.relative_inputs=3", "agent.relative_inputs must be true or false"),
     ("train.collector_workers=0", "train.collector_workers must be an integer >= 1, got 0"),
