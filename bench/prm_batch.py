@@ -4,7 +4,8 @@
 
 ``planner=prm`` as shipped (sparsified) and with the full roadmap (``sparsify: null``), built once
 with ``prepare``; the same seeded cross-room queries both ways, twice; reports the wall time for all
-queries and how many plans agree (status and waypoints).
+queries, how many plans agree (status and waypoints), and the roadmap's build time (best of 3) with
+the critic pairs it scored.
 """
 
 from __future__ import annotations
@@ -41,7 +42,12 @@ def main() -> None:
         p = OmegaConf.load(ROOT / "conf/planner/prm.yaml")
         p.sparsify = sparsify
         prm = make_planner(p).setup(PlanningContext(agent, goal_valid=env.is_free))
-        prm.prepare(torch.Generator().manual_seed(0))
+        builds = []
+        for _ in range(3):  # the roadmap build (the best of 3) and the critic's pairs it scores
+            prm.clear()
+            prm.dist.reset_stats()
+            builds.append(prm.prepare(torch.Generator().manual_seed(0)))
+        build = {"build_s": round(min(builds), 3), "build_critic_pairs": int(prm.dist.stats.q_evals)}
         for rep in range(2):
             t0 = time.perf_counter()
             one = [prm.solve(s, g, budget=budget, rng=torch.Generator()) for s, g in zip(starts, goals)]
@@ -53,7 +59,7 @@ def main() -> None:
             same = sum(a.status == b.status and a.waypoints.shape == b.waypoints.shape and bool(torch.allclose(a.waypoints, b.waypoints))
                        for a, b in zip(one, many))
             row = {"sparsify": sparsify, "nodes": int(prm._roadmap["nodes"].shape[0]), "repeat": rep,
-                   "one_at_a_time_ms": round(1e3 * (t1 - t0), 1), "batched_ms": round(1e3 * (t2 - t1), 1), "same_plans": int(same)}
+                   "one_at_a_time_ms": round(1e3 * (t1 - t0), 1), "batched_ms": round(1e3 * (t2 - t1), 1), "same_plans": int(same), **build}
             print(json.dumps(row), flush=True)
             rows.append(row)
     out = {"checkpoint": args.checkpoint, "queries": args.queries, "per_call": args.per_call, "rows": rows}

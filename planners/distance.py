@@ -10,15 +10,20 @@ import torch
 
 from planners.base import PlanStats
 
+CPU_CHUNK = 4096  # rows a pass on a CPU: their activations stay in cache (a 386k-pair roadmap 1.3x faster than in 65536s)
+
 
 class LearnedDistance:
     """Layer i's distance in its own actions, from the agent's policies and critics.
 
     ``reduce``: how a critic ensemble is combined (``min``: pessimistic, the largest distance; with a
     distributional critic ``"q0.9"``: the 0.9-quantile of the actions to go, see ``HACLayer.Q``).
+    ``chunk``: rows a network pass at most (None: 4096 on a CPU, 65536 on a GPU).
     """
 
-    def __init__(self, agent, reduce: str = "min", chunk: int = 65_536):
+    def __init__(self, agent, reduce: str = "min", chunk: int | None = None):
+        if chunk is None:
+            chunk = CPU_CHUNK if agent.spaces.goal.low.device.type == "cpu" else 65_536
         self.agent, self.reduce, self.chunk = agent, reduce, chunk
         self.stats = PlanStats()
 

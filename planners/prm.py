@@ -10,11 +10,13 @@ budget ends first returns FAILED and the next solve goes on building. It stays a
 until the buffer is written to again.
 
 ``prune_by_reach`` (ours): the critic is asked only about pairs that the env's own speed limit lets
-be an edge. ``max_dist`` of the layer's actions move the state at most ``max_dist x`` what one action
-reaches (``spaces.subgoal_reach(H^i)``, per dimension of the layer's goals) plus the goal threshold;
+be an edge. An edge (``1 - Q`` below ``max_dist``) counts at most ``ceil(max_dist) - 1`` of the layer's
+actions, which move the state at most that many times what one action reaches
+(``spaces.subgoal_reach(H^i)``, per dimension of the layer's goals), and then the goal threshold;
 a pair farther apart on any dimension reads ``inf`` without a pass. A perfect critic gives those
 pairs no edge anyway, so the roadmap is the same for it; a learned one loses only edges no agent
-could follow. On a maze much larger than that reach most pairs go (the 55x55 FourRooms, the ant).
+could follow in that many actions. On a maze much larger than that reach most pairs go (the 55x55
+FourRooms, the ant); on the 11x11 FourRooms 36% of a 1000-node roadmap's pairs are left.
 
 A query connects the start and the goal to the roadmap with the same distance. During execution
 the waypoint is re-chosen in closed loop (``select_waypoint``): from the current state, the node
@@ -23,6 +25,7 @@ the waypoint is re-chosen in closed loop (``select_waypoint``): from the current
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -77,11 +80,12 @@ class BufferPRM(Planner):
 
     def _reach_bound(self) -> torch.Tensor:
         """``(dim goal_layer,)``: how far apart, per dimension of the layer's goals, two states can lie
-        and still be fewer than ``max_dist`` of the layer's actions apart."""
+        and still be fewer than ``max_dist`` of the layer's actions apart: an edge's ``1 - Q`` below
+        ``max_dist`` counts at most ``ceil(max_dist) - 1`` actions, each moving at most one reach."""
         agent, L = self.context.agent, self.layer
         reach = self.context.spaces.subgoal_reach(agent.H**L)  # in V; G is V's leading dimensions (x, y)
         thr = agent.goal_threshold(L)
-        return self.max_dist * reach[: thr.shape[-1]].to(thr.device) + thr
+        return (math.ceil(self.max_dist) - 1) * reach[: thr.shape[-1]].to(thr.device) + thr
 
     def _pair_steps(self, states: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
         """``S[u, w]``: layer actions from ``states[u]`` to the layer goal ``goals[w]`` (``(M, N)``), the

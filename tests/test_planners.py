@@ -217,3 +217,28 @@ def test_executor_replans_when_a_waypoint_is_missed():
         assert Detour.calls == n_calls and int(ex.replans[0]) == n_calls - 1
         assert bool(ex.success[0])  # with replan: straight to the goal; without: on to the next waypoint, the goal
         assert int(ex.steps[0]) > 5  # the first 5 steps went toward the detour
+
+
+def test_the_learned_distance_gives_the_same_answers_in_any_chunking(conf_dir):
+    """Passes of at most ``chunk`` rows (4096 on a CPU: the activations stay in cache) give the
+    distances, pairwise tables and actions of one pass over all rows, for a real (untrained) agent."""
+    from hydra import compose, initialize_config_dir
+
+    from hac.factory import make_agent
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=[])
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = make_agent(cfg, env.spaces, 0)
+    g = torch.Generator().manual_seed(0)
+    states, goals = env.sample_free(37, g), env.sample_free(23, g)
+    whole, small = LearnedDistance(agent, chunk=10**6), LearnedDistance(agent, chunk=10)
+    assert LearnedDistance(agent).chunk == 4096
+    for i in range(agent.k):
+        s, t = agent.spaces.f_goal_to_state(states), agent.to_layer_goal(i, goals)
+        a, b = whole.pairwise(i, s, t), small.pairwise(i, s, t)
+        assert a.shape == (37, 23) and torch.allclose(a, b, atol=1e-5)
+        (d1, a1), (d2, a2) = whole.with_actions(i, s[:23], t), small.with_actions(i, s[:23], t)
+        assert torch.allclose(d1, d2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-5)
+        assert torch.allclose(a[torch.arange(23), torch.arange(23)], d1, atol=1e-5)
+    assert small.stats.q_evals == whole.stats.q_evals == agent.k * (37 * 23 + 23)

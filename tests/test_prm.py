@@ -221,6 +221,16 @@ def test_pruning_by_reach_keeps_the_oracle_roadmap_and_its_plans_with_fewer_crit
         assert x.status == y.status and torch.allclose(x.waypoints, y.waypoints) and x.cost == pytest.approx(y.cost, abs=1e-4)
 
 
+@pytest.mark.parametrize("max_dist, bound", [(4.0, 3.5), (4.5, 4.5), (3.0, 2.5), (1.0, 0.5)])
+def test_the_reach_bound_is_how_far_the_actions_an_edge_counts_can_move(max_dist, bound):
+    """An edge's ``1 - Q`` below ``max_dist`` counts at most ``ceil(max_dist) - 1`` of layer 0's actions
+    (the reaching one included), each moving at most one reach (FourRooms: 1 cell per axis), and then the
+    goal threshold (0.5): pairs farther apart on an axis can be no edge."""
+    _, _, prm = _oracle_prm(prune_by_reach=True)
+    prm.max_dist = max_dist
+    assert prm._reach_bound().tolist() == pytest.approx([bound, bound])
+
+
 def _shipped_prm(env, agent, *overrides: str):
     with initialize_config_dir(str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
         cfg = compose("evaluate", overrides=["planner=prm", *overrides]).planner
