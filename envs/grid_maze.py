@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from envs.maze_rows import check_rows
@@ -70,16 +71,28 @@ def move(
     axes move separately, the point never cuts a wall corner. With ``trace`` also returns every
     intermediate position, ``(2 * n_substeps, B, 2)``. ``blocked``: ``padded_walls(walls)``, if the
     caller keeps it.
+
+    On the CPU the substeps run in NumPy: the same float32 operations, so the same bits, at a
+    fraction of torch's cost per operation on the small batches an env step or a planner asks for.
     """
     n_rows, n_cols = walls.shape
     if blocked is None:
         blocked = padded_walls(walls)
+    if pos.device.type != "cpu" or pos.dtype != torch.float32 or delta.dtype != torch.float32:
+        return _substeps(torch, blocked, pos, delta, n_rows, n_cols, n_substeps, trace)
+    out = _substeps(np, blocked.numpy(), pos.detach().numpy(), delta.detach().numpy(), n_rows, n_cols, n_substeps, trace)
+    return tuple(torch.from_numpy(x) for x in out) if trace else torch.from_numpy(out)
+
+
+def _substeps(xp, blocked, pos, delta, n_rows: int, n_cols: int, n_substeps: int, trace: bool):
+    """``move``'s substeps with the array module ``xp`` (``torch`` or ``numpy``; the same operations)."""
     stride = n_cols + 2
+    as_index = (lambda x: x.astype(np.int64)) if xp is np else (lambda x: x.long())
 
-    def cell(x: torch.Tensor, n: int) -> torch.Tensor:  # padded cell index along one axis
-        return (torch.floor(x).clamp(-1, n) + 1).long()
+    def cell(x, n: int):  # padded cell index along one axis
+        return as_index(xp.floor(x).clip(-1, n) + 1)
 
-    row, col = pos[:, 0].clone(), pos[:, 1].clone()
+    row, col = pos[:, 0], pos[:, 1]
     r_cell, c_cell = cell(row, n_rows), cell(col, n_cols)
     step_r, step_c = delta[:, 0] / n_substeps, delta[:, 1] / n_substeps
     points = []
@@ -89,16 +102,16 @@ def move(
                 cand = row + step_r
                 cand_cell = cell(cand, n_rows)
                 ok = ~blocked[cand_cell * stride + c_cell]
-                row, r_cell = torch.where(ok, cand, row), torch.where(ok, cand_cell, r_cell)
+                row, r_cell = xp.where(ok, cand, row), xp.where(ok, cand_cell, r_cell)
             else:
                 cand = col + step_c
                 cand_cell = cell(cand, n_cols)
                 ok = ~blocked[r_cell * stride + cand_cell]
-                col, c_cell = torch.where(ok, cand, col), torch.where(ok, cand_cell, c_cell)
+                col, c_cell = xp.where(ok, cand, col), xp.where(ok, cand_cell, c_cell)
             if trace:
-                points.append(torch.stack([row, col], -1))
-    new = torch.stack([row, col], -1)
-    return (new, torch.stack(points)) if trace else new
+                points.append(xp.stack([row, col], -1))
+    new = xp.stack([row, col], -1)
+    return (new, xp.stack(points)) if trace else new
 
 
 def free_cells(walls: torch.Tensor) -> torch.Tensor:
