@@ -153,7 +153,8 @@ class AntMazeEnv(EnvBase):
             raise ValueError(f"pairs must be one of {PAIRS}, got {pairs!r}")
         if switch_pairs_to not in PAIRS:
             raise ValueError(f"switch_pairs_to must be one of {PAIRS}, got {switch_pairs_to!r}")
-        if switch_pairs_at is not None and (not isinstance(switch_pairs_at, int) or switch_pairs_at < 0):
+        if switch_pairs_at is not None and (isinstance(switch_pairs_at, bool) or not isinstance(switch_pairs_at, int)
+                                            or switch_pairs_at < 0):
             raise ValueError(f"switch_pairs_at must be null or an integer >= 0 (env steps), got {switch_pairs_at!r}")
         if not cell > 0:
             raise ValueError(f"cell must be > 0 m, got {cell}")

@@ -1,4 +1,4 @@
-"""Grid mazes as pure tensor functions: walls, collision-free motion, free-space sampling.
+"""Grid mazes as pure functions of tensors: walls, collision-free motion, free-space sampling.
 
 Coordinates: a position is ``(row, col)`` as floats; the cell ``(i, j)`` covers
 ``[i, i+1) x [j, j+1)``. Everything outside the grid counts as wall.
@@ -75,12 +75,13 @@ def move(
     On the CPU the substeps run in NumPy: the same float32 operations, so the same bits, at a
     fraction of torch's cost per operation on the small batches an env step or a planner asks for.
     """
-    n_rows, n_cols = walls.shape
+    n_rows, n_cols, n_substeps = *walls.shape, int(n_substeps)
     if blocked is None:
         blocked = padded_walls(walls)
-    if pos.device.type != "cpu" or pos.dtype != torch.float32 or delta.dtype != torch.float32:
+    if (pos.device.type != "cpu" or pos.dtype != torch.float32 or delta.dtype != torch.float32
+            or pos.requires_grad or delta.requires_grad):
         return _substeps(torch, blocked, pos, delta, n_rows, n_cols, n_substeps, trace)
-    out = _substeps(np, blocked.numpy(), pos.detach().numpy(), delta.detach().numpy(), n_rows, n_cols, n_substeps, trace)
+    out = _substeps(np, blocked.numpy(), pos.numpy(), delta.numpy(), n_rows, n_cols, n_substeps, trace)
     return tuple(torch.from_numpy(x) for x in out) if trace else torch.from_numpy(out)
 
 

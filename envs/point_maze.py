@@ -1,4 +1,5 @@
-"""A batched, pure-torch TorchRL env: a point agent in a grid maze (FourRooms by default).
+"""A batched TorchRL env: a point agent in a grid maze (FourRooms by default), on torch tensors
+(``grid_maze.move`` runs the motion in NumPy on a CPU, with torch's bits).
 
 Batch size = number of parallel envs. Observation = position ``(row, col)``; the goal is a
 position too. Reward -1 per step, 0 (and terminated) when every coordinate is within

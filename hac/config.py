@@ -99,7 +99,8 @@ def _check_env(e: DictConfig) -> None:
         _require(at is None or (_is_int(at) and at >= 0), f"env.switch_pairs_at must be null or an integer >= 0 (env steps), got {at!r}")
         _require(to in PAIRS, f"env.switch_pairs_to must be one of {PAIRS}, got {to!r}")
         tp = e.get("test_pairs")
-        _require(tp is None or tp in PAIRS, f"env.test_pairs must be null (as env.pairs) or one of {PAIRS}, got {tp!r}")
+        _require(tp is None or tp in PAIRS,
+                 f"env.test_pairs must be null (as env.switch_pairs_to with a switch, else env.pairs) or one of {PAIRS}, got {tp!r}")
         _require(e.max_speed > 0, f"env.max_speed must be > 0 (m/s), got {e.max_speed!r}")
         _require(e.gear > 0, f"env.gear must be > 0 (the motors' torque per unit of control), got {e.gear!r}")
         _require(e.get("cell", 4.0) > 0, f"env.cell must be > 0 m, got {e.get('cell')!r}")

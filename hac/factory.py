@@ -74,7 +74,8 @@ def acting_spec(cfg: DictConfig, device: str | None = None) -> ActingSpec:
 
 
 def make_env(cfg: DictConfig, num_envs: int, seed: int, test: bool = False):
-    """The batched env; ``test``: the one test pairs are drawn from, with ``env.test_pairs`` when set."""
+    """The batched env; ``test``: the one test pairs are drawn from (``EnvSpec.build``: ``env.test_pairs``
+    when set, else the pairs a switch leads to, else ``env.pairs``; it never switches)."""
     return build_checked(env_spec(cfg), num_envs, seed, test)
 
 

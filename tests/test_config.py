@@ -54,7 +54,7 @@ def test_debug_config_shrinks_the_run(conf_dir):
     ("env=ant env.timestep=0.1", "env.timestep must be in (0, 0.05] s, got 0.1"),
     ("env=ant env.gear=0", "env.gear must be > 0"),
     ("env=ant env.fail_up=1.5", "env.fail_up must be in [-1, 1)"),
-    ("env=ant env.test_pairs=doors", "env.test_pairs must be null (as env.pairs) or one of"),
+    ("env=ant env.test_pairs=doors", "env.test_pairs must be null (as env.switch_pairs_to with a switch, else env.pairs) or one of"),
     ("env=ant env.switch_pairs_to=doors", "env.switch_pairs_to must be one of"),
     ("env=ant env.switch_pairs_at=-5", "env.switch_pairs_at must be null or an integer >= 0 (env steps), got -5"),
     ("env=ant env.fail_height=0.2", "env.fail_height must be null or above"),

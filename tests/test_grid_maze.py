@@ -107,3 +107,25 @@ def test_move_on_the_cpu_runs_in_numpy_with_torchs_bits():
                     assert x.dtype == torch.float32 and torch.equal(x, y)
             moved = move(walls, p, d, 10)[: B - 1]  # (the last one, outside, cannot move)
             assert bool(is_free(walls, moved).all()) and (B == 1 or not torch.equal(moved, p[: B - 1]))
+
+
+def test_move_slides_along_a_wall_by_hand_and_keeps_float32_and_gradients_apart():
+    """Hand-made cases, apart from either array module: in FourRooms the point at (0.5, 4.5) pushed by
+    (0, 2) stops short of the wall column 5; pushed by (1, 2) it slides down along the wall; pushed by
+    (2, 2) it slides down to the door row 2 and then goes through it. A NumPy integer substep count keeps
+    float32, and inputs that need gradients stay on torch's path (with their graph)."""
+    import numpy as np
+
+    walls = parse_maze(FOUR_ROOMS)
+    p = torch.tensor([[0.5, 4.5]] * 3)
+    d = torch.tensor([[0.0, 2.0], [1.0, 2.0], [2.0, 2.0]])
+    got = move(walls, p, d, 10)
+    assert got[0].tolist() == pytest.approx([0.5, 4.9], abs=1e-5)  # 0.2 a substep: 4.7, 4.9, then 5.1 is wall
+    assert got[1].tolist() == pytest.approx([1.5, 4.9], abs=1e-5)  # the row goes on, the column stops at the wall
+    assert got[2].tolist() == pytest.approx([2.5, 5.5], abs=1e-5)  # row 2.1 after 8 substeps: the door, 5.1 .. 5.5
+    assert move(walls, p, d, np.int64(10)).dtype == torch.float32
+    assert torch.equal(move(walls, p, d, torch.tensor(10)), got)
+    q = p.clone().requires_grad_(True)
+    out = move(walls, q, d, 10)
+    assert out.requires_grad and torch.equal(out.detach(), got)
+    assert move(walls, p[:0], d[:0], 10).shape == (0, 2)

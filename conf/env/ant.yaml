@@ -26,7 +26,7 @@ env:
   subgoal_threshold: [0.4, 0.4, 0.2, 0.8, 0.8]   # x, y, z (m), vx, vy (m/s), as HAC's ant
   pairs: rooms              # rooms: goal in a random room, start in another; uniform: anywhere; mixed: half each
   switch_pairs_at: null     # env steps (the run's) from which resets draw switch_pairs_to pairs instead: a curriculum,
-  switch_pairs_to: rooms    # e.g. env.pairs=uniform env.switch_pairs_at=500000 (the test pairs then: rooms)
+  switch_pairs_to: rooms    # e.g. env.pairs=uniform env.switch_pairs_at=400000 (the test pairs then: rooms)
   test_pairs: null          # the test pairs' draw (rooms | uniform | mixed); null: as switch_pairs_to with a switch, else as pairs
   start_margin: 1.0         # m a start keeps from its cell's edges
   goal_margin: 0.5
