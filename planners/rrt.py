@@ -62,6 +62,8 @@ class RRTQuery:
     found: int = -1  # the node that reached the goal
     blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
+    unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
+    dead: set[int] = field(default_factory=set)  # ``lazy``: nodes under an edge that failed its check, never picked again
 
 
 @dataclass
@@ -96,7 +98,8 @@ class HACRRT(Planner):
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
                  support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
-                 snap_to_support: bool = False, connect: bool = False, block: bool = False, node_layer: int = 1):
+                 snap_to_support: bool = False, connect: bool = False, block: bool = False, node_layer: int = 1,
+                 lazy: bool = False):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -132,6 +135,12 @@ class HACRRT(Planner):
             raise ValueError("snap_to_support moves waypoints onto the buffer's states: set support_radius too")
         self.snap_to_support = snap_to_support
         self.connect, self.block = connect, block
+        if lazy and rewire:
+            raise ValueError("lazy defers the collision check that rewire (RRT*) relies on: set planner.lazy=false or planner.rewire=false")
+        if lazy and interp_retries:
+            raise ValueError(f"lazy adds a node without checking it, so there is no rejection to retry: set planner.interp_retries=0 "
+                             f"(got {interp_retries}) or planner.lazy=false")
+        self.lazy = lazy
         self.node_layer = node_layer
         self._support: torch.Tensor | None = None
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
@@ -304,8 +313,11 @@ class HACRRT(Planner):
         """Algorithm 1's loop for one query (a generator of ``_Ask``)."""
         if bool(reached(q.tree.nodes[0], q.goal, self.context.spaces.goal_threshold)):
             q.found = 0
-        while q.found < 0 and not self._stop(q):
-            yield from self._iterate(q)
+        while True:
+            while q.found < 0 and not self._stop(q):
+                yield from self._iterate(q)
+            if q.found < 0 or (yield from self._validate(q)):
+                return
 
     def _result(self, q: RRTQuery, stats: PlanStats) -> PlanResult:
         """The plan of a finished search."""
@@ -314,7 +326,9 @@ class HACRRT(Planner):
         if q.found >= 0:
             status, end = Status.EXACT, q.found
         else:
-            end, _ = self.dist.nearest(agent.k - 1, q.tree.states, q.goal)  # flat-Q ties told apart by the layers below
+            alive = torch.nonzero(self._alive(q)).reshape(-1)
+            end, _ = self.dist.nearest(agent.k - 1, q.tree.states[alive], q.goal)  # flat-Q ties told apart by the layers below
+            end = self._checked_prefix(q, int(alive[end]))
             status = Status.APPROXIMATE if end > 0 else Status.FAILED
         points, cost = self._path(q, end)  # root .. end, then the goal
         if self.snap_to_support and len(points) > 2:  # each waypoint but the goal onto the nearest place the agent has been
@@ -343,6 +357,62 @@ class HACRRT(Planner):
     def _stop(self, q: RRTQuery) -> bool:
         return q.found >= 0 or len(q.tree) >= self.max_nodes or q.clock.exhausted()
 
+    # the lazy collision check (ours) ---------------------------------------------------------------
+    def _validate(self, q: RRTQuery):
+        """``lazy``: the edges on the path to ``q.found`` that no check has passed yet, checked in one ask
+        (layer ``node_layer - 1``, each against the threshold it would have met when added). If one fails,
+        its node and everything under it die (``q.dead``: never picked, extended or returned again) and the
+        search goes on; True if the path holds (a generator of ``_Ask``)."""
+        todo = [c for c in q.tree.path_to(q.found) if c in q.unchecked]
+        if not todo:
+            return True
+        d, _ = yield _Ask(self.node_layer - 1, q.tree.states[q.tree.parent[todo]], torch.stack([q.unchecked[c][0] for c in todo]))
+        return self._settle(q, todo, d)
+
+    def _checked_prefix(self, q: RRTQuery, end: int) -> int:
+        """``lazy``, an approximate plan: the last node of the path to ``end`` up to which every edge passes
+        its check (the unchecked ones checked now, in one pass)."""
+        path = q.tree.path_to(end)
+        todo = [c for c in path if c in q.unchecked]
+        if not todo:
+            return end
+        d, _ = self.dist.with_actions(self.node_layer - 1, q.tree.states[q.tree.parent[todo]],
+                                      torch.stack([q.unchecked[c][0] for c in todo]))
+        self._settle(q, todo, d)
+        return next((path[n - 1] for n, c in enumerate(path) if c in q.dead), end)
+
+    def _settle(self, q: RRTQuery, todo: list[int], d: torch.Tensor) -> bool:
+        """The checks of the unchecked edges into the nodes ``todo`` came back as ``d``: a passing edge takes
+        its real cost, a failing one kills its node's subtree (and ``q.found`` is reset). True if all passed."""
+        bad = []
+        for c, dc in zip(todo, d.tolist()):
+            v, thr = q.unchecked.pop(c)
+            if dc < thr:
+                q.tree.set_parent(c, int(q.tree.parent[c]), dc)
+            else:
+                bad.append(c)
+                q.rejected.append(self.context.spaces.f_subgoal_to_goal(v))
+        if not bad:
+            return True
+        dead = torch.zeros(len(q.tree), dtype=torch.bool, device=q.tree.device)
+        dead[bad + list(q.dead)] = True
+        parent = q.tree.parent
+        while True:  # every descendant of a dead node dies too
+            more = dead | ((parent >= 0) & dead[parent.clamp(min=0)])
+            if bool((more == dead).all()):
+                break
+            dead = more
+        q.dead = set(torch.nonzero(dead).reshape(-1).tolist())
+        q.found = -1
+        return False
+
+    def _alive(self, q: RRTQuery) -> torch.Tensor:
+        """``(len(tree),)`` bool: the nodes not killed by a failed lazy check."""
+        alive = torch.ones(len(q.tree), dtype=torch.bool, device=q.tree.device)
+        if q.dead:
+            alive[list(q.dead)] = False
+        return alive
+
     # Algorithm 2 ----------------------------------------------------------------------------
     def _expand(self, q: RRTQuery, i: int, g: torch.Tensor):
         """N steps of layer i toward ``g``; returns how many nodes joined the tree (a generator of ``_Ask``).
@@ -360,7 +430,7 @@ class HACRRT(Planner):
             q.clock.tick()
             g_star = self._select_goal(q, i, g)
             pursue = g_star is g
-            if len(blocked) >= len(q.tree):
+            if len(blocked | q.dead) >= len(q.tree):
                 blocked.clear()
             j, s = yield from self._nearest(q, i, g_star, blocked if (pursue and self.block) else None)
             m = self.node_layer
@@ -380,6 +450,15 @@ class HACRRT(Planner):
         layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
         sp = self.context.spaces
         v, frac, gap = self._propose(i, s, g_star, (yield from self._scores(q, i, g_star)).a[j])  # pi from the nearest-node pass
+        if self.lazy and i == self.node_layer:  # no check now: the node joins, its edge checked if a found path uses it
+            if frac * gap > 1e-6:
+                size = len(q.tree)
+                thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
+                self._add(q, sp.f_subgoal_to_goal(v), j, thr)  # the cost an edge that passes may have at most, until checked
+                if len(q.tree) > size:
+                    q.unchecked[size] = (v, thr)
+                yield from self._added(q, size)
+            return
         retries = self.interp_retries if i == self.node_layer else 0
         for attempt in range(retries + 1):
             if attempt:  # rejected: try half as far along the same line
@@ -447,9 +526,9 @@ class HACRRT(Planner):
         told apart by the layers below (as ``LearnedDistance.nearest``); None: the first of the
         nearest (Algorithm 3's loop). ``blocked`` nodes are never picked."""
         d = (yield from self._scores(q, i, g_star)).d
-        if blocked:
+        if blocked or q.dead:
             d = d.clone()
-            d[list(blocked)] = float("inf")
+            d[list((blocked or set()) | q.dead)] = float("inf")
         if self.tie_tol is None:
             j = int(torch.argmin(d))
             return j, q.tree.states[j]
@@ -488,8 +567,9 @@ class HACRRT(Planner):
     # tree growth -----------------------------------------------------------------------------
     def _add(self, q: RRTQuery, node: torch.Tensor, parent: int, edge_cost: float) -> None:
         sp = self.context.spaces
-        if bool(((q.tree.nodes - node).abs().amax(-1) < 1e-4).any()):
-            return  # already in the tree
+        same = (q.tree.nodes - node).abs().amax(-1) < 1e-4
+        if bool((same & self._alive(q) if q.dead else same).any()):
+            return  # already in the tree (a dead copy does not count)
         if self._off_support(node):
             q.rejected.append(node)  # nowhere near where the agent has been (e.g. pressed against a wall)
             return

@@ -78,6 +78,8 @@ class HACRRTConnect(HACRRT):
         ``j`` to every goal-tree node (``along_goal_tree``) or from every start-tree node to goal-tree
         node ``j``."""
         ok = d < self.thresholds[self.node_layer - 1]
+        if not along_goal_tree and q.dead:  # a start-tree node killed by a failed lazy check joins nothing
+            ok = ok & self._alive(q)
         if not bool(ok.any()):
             return
         rest = q.goal_tree.costs() if along_goal_tree else q.tree.costs()

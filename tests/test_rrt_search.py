@@ -225,3 +225,41 @@ def test_a_shared_clock_counts_only_the_time_a_batch_gives_its_query():
     assert not clock.exhausted()
     clock.spend(0.5)
     assert clock.exhausted()
+
+
+@pytest.mark.parametrize(("name", "maze"), [("rrt", "u_detour"), ("rrt", "spiral"), ("rrt_connect", "u_detour")])
+def test_a_lazy_check_returns_only_edges_that_pass_it_and_kills_what_hangs_below_a_failed_one(name, maze):
+    """planner.lazy: nodes join unchecked and a found path's edges are checked afterwards. With layer 1 moved
+    2 cells along the straight line (which cuts wall corners), many unchecked nodes fail: every edge of every
+    plan (exact or approximate) still passes layer 0's check, a path edge's cost is its checked distance
+    (not the provisional threshold), the dead nodes include all their descendants, and on the U-shaped
+    detour every plan of planner=rrt is exact (rrt_connect: the start tree's edges are the lazy ones)."""
+    env, agent, (starts, goals) = _world(maze)
+    planner = make_planner(_planner_cfg(name, "planner.interp_dist=2.0", "planner.lazy=true").planner)
+    planner.setup(PlanningContext(agent, goal_valid=env.is_free))
+    dist, thr, killed, exact = LearnedDistance(agent), agent.H - 0.5, 0, 0
+    for s, g in zip(starts, goals):
+        plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
+        q = planner.last_query
+        pts = torch.cat([s[None], plan.waypoints])
+        d = dist(0, pts[:-1], pts[1:])
+        assert bool((d[:-1] < thr).all()), (maze, d)  # the last hop: to the goal (reached, or not for an approximate plan)
+        exact += plan.status is Status.EXACT
+        if plan.status is Status.EXACT:
+            path = q.tree.path_to(q.found)[1:]
+            checked = dist(0, q.tree.states[q.tree.parent[path]], q.tree.nodes[path])
+            assert torch.allclose(q.tree.edge_cost[path], checked, atol=1e-4) and not set(path) & set(q.unchecked)
+        dead = torch.zeros(len(q.tree), dtype=torch.bool)
+        dead[list(q.dead)] = True
+        has_parent = q.tree.parent >= 0
+        assert not bool((has_parent & dead[q.tree.parent.clamp(min=0)] & ~dead).any())  # no live child of a dead node
+        killed += len(q.dead)
+    assert killed > 0  # the lazy check did turn nodes down
+    assert (name, maze) != ("rrt", "u_detour") or exact == len(starts)
+
+
+def test_lazy_refuses_the_options_that_need_the_check_at_once():
+    with pytest.raises(ValueError, match="planner.rewire=false"):
+        HACRRT(lazy=True, rewire=True)
+    with pytest.raises(ValueError, match="planner.interp_retries=0"):
+        HACRRT(lazy=True, interp_retries=2)
