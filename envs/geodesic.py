@@ -103,6 +103,7 @@ class GeodesicDistance:
         dist = _norm(c[:, None] - c[None])
         graph = np.where(_clear(np.broadcast_to(c[:, None], dist.shape + (2,)), np.broadcast_to(c[None], dist.shape + (2,)),
                                 self._lo, self._hi), dist, np.inf)
+        self._hop = np.where(np.eye(len(c), dtype=bool) | (dist < 1e-4), np.inf, graph)  # (C, C) corner -> other visible corner
         for k in range(len(c)):  # Floyd-Warshall, one row/column at a time
             graph = np.minimum(graph, graph[:, k : k + 1] + graph[k : k + 1, :])
         self._corner_dist = graph  # (C, C)
@@ -134,13 +135,14 @@ class GeodesicDistance:
             direct = np.minimum(direct, (via_b + qb).min(-1))
         return np.where(self._free(p) & self._free(q), direct, np.inf)
 
-    def _next_waypoint(self, p: np.ndarray, q: np.ndarray, to_q: np.ndarray, skip: float) -> np.ndarray:
+    def _first_hop(self, p: np.ndarray, q: np.ndarray, to_q: np.ndarray, skip: float) -> tuple[np.ndarray, np.ndarray]:
+        """The next waypoint from ``p`` toward ``q`` ``(N, 2)`` and which corner it is ``(N,)`` (-1: ``q`` itself)."""
         targets = np.concatenate([q[:, None], np.broadcast_to(self._c[None], (len(p), len(self._c), 2))], 1)  # (N, 1 + C, 2)
         clear = _clear(np.broadcast_to(p[:, None], targets.shape), targets, self._lo, self._hi)
         dist = _norm(targets - p[:, None])
         pa = np.where(clear[:, 1:] & (dist[:, 1:] >= skip), dist[:, 1:], np.inf)
-        best = (pa + to_q).argmin(-1)
-        return np.where(clear[:, :1], q, self._c[best])
+        best = np.where(clear[:, 0], -1, (pa + to_q).argmin(-1))
+        return np.where(clear[:, :1], q, self._c[best.clip(0)]), best
 
     # -- torch at the interface -------------------------------------------------------------
     def __call__(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
@@ -159,23 +161,33 @@ class GeodesicDistance:
         if not len(self._c):
             return q.clone()
         p2, q2 = _np(p), _np(q)
-        return torch.from_numpy(self._next_waypoint(p2, q2, self._corners_to(q2), skip)).float()
+        return torch.from_numpy(self._first_hop(p2, q2, self._corners_to(q2), skip)[0]).float()
 
     def walk(self, p: torch.Tensor, q: torch.Tensor, length: torch.Tensor | float) -> torch.Tensor:
         """The point ``length`` along the shortest path from ``p`` toward ``q`` (``q`` if the path is
         shorter). ``(N, 2), (N, 2), (N,) | float -> (N, 2)``."""
         cur, q2 = _np(p).copy(), _np(q)
         left = np.broadcast_to(_np(length), (len(cur),)).copy()
-        to_q = self._corners_to(q2) if len(self._c) else None
+        if len(self._c):
+            q_to_c = self._to_corners(q2)  # (N, C): which corners see q, and how far
+            to_q = (self._corner_dist[None] + q_to_c[:, None]).min(-1)  # (N, C): path length from each corner to q
+            w, at = self._first_hop(cur, q2, to_q, 1e-4)  # the one visibility test from p: the path's later hops
+            rows = np.arange(len(cur))                    # start at corners, whose visibility is precomputed
+        else:
+            w, at = q2, np.full(len(cur), -1)
         for _ in range(len(self._c) + 1):
             active = left > 0
             if not active.any():
                 break
-            w = self._next_waypoint(cur, q2, to_q, 1e-4) if len(self._c) else q2
             seg = _norm(w - cur)
             frac = np.where(seg > left, left / np.maximum(seg, 1e-12), 1.0)
-            nxt = cur + (w - cur) * frac[:, None]
-            cur = np.where(active[:, None], nxt, cur)
-            at_q = (w == q2).all(-1)
-            left = np.where(active & ~at_q, left - seg, 0.0)
+            cur = np.where(active[:, None], cur + (w - cur) * frac[:, None], cur)
+            left = np.where(active & (at >= 0), left - seg, 0.0)
+            if not (left > 0).any():
+                break
+            a = at.clip(0)  # from corner a: q if it sees q, else the visible corner that leaves the shortest path
+            sees_q = np.isfinite(q_to_c[rows, a])
+            nxt = (self._hop[a] + to_q).argmin(-1)
+            at = np.where(sees_q, -1, nxt)
+            w = np.where(sees_q[:, None], q2, self._c[nxt])
         return torch.from_numpy(cur).float()

@@ -106,3 +106,29 @@ def test_segments_clear_agrees_with_dense_sampling_of_the_segment():
     assert not bool((clear & (enters > 1e-3)).any())  # a clear segment never enters a wall
     assert float((~clear & (enters <= 0)).float().mean()) < 0.01  # a blocked one does (sampling may miss a clip)
     assert 0.2 < float(clear.float().mean()) < 0.8
+
+
+@pytest.mark.parametrize("maze", ["spiral", "comb"])
+@pytest.mark.parametrize("margin", [0.0, 0.15])
+def test_a_walk_stops_on_the_shortest_path_its_length_along(maze, margin):
+    """``walk(p, q, L)`` lands L along a shortest path from p to q (q itself when the path is shorter): the
+    path's two parts are no longer than L and d(p, q) - L, and with no corner margin (taut paths) exactly
+    so; with a margin every point walked to is in free space. Walks of many hops (the spiral)."""
+    from tests.mazes import HELD_OUT
+
+    walls = parse_maze(HELD_OUT[maze])
+    geo = GeodesicDistance(walls, corner_margin=margin)
+    g = torch.Generator().manual_seed(3)
+    p, q = sample_free(walls, 300, g), sample_free(walls, 300, g)
+    full = geo(p, q)
+    for length in (0.7, 3.0, 9.0, 100.0):
+        w = geo.walk(p, q, length)
+        free = is_free(walls, w)  # with no margin a walk can stop on a wall's edge, which the cell test counts as wall
+        assert bool(free.all()) or margin == 0
+        assert float(free.float().mean()) > 0.5
+        part = torch.minimum(full, torch.tensor(length))[free]
+        to_w, from_w = geo(p[free], w[free]), geo(w[free], q[free])
+        assert bool((to_w <= part + 1e-3).all()) and bool((from_w <= full[free] - part + 1e-3).all())
+        if margin == 0:
+            assert torch.allclose(to_w, part, atol=1e-3) and torch.allclose(to_w + from_w, full[free], atol=1e-3)
+    assert float(full.max()) > 15.0  # some walks bend round several corners
