@@ -4,10 +4,14 @@
 between two of them is the number of the layer's actions to go, ``1 - Q_i(s_u, v_w, pi_i(s_u, v_w))``
 (pessimistic: the largest over a critic ensemble; HAC's Q is 0 on the action that reaches, so the
 ``1`` makes every hop cost at least one action and a path of zero-cost hops impossible); an edge
-joins them when it is below ``max_dist``; all-pairs shortest paths come from scipy. The roadmap is
+joins them when it is below ``max_dist``. The roadmap is
 built inside ``solve`` under its budget, a chunk of distance rows an iteration: a solve whose
 budget ends first returns FAILED and the next solve goes on building. It stays across queries
-until the buffer is written to again.
+until the buffer is written to again. Its shortest paths are not computed all-pairs (scipy's
+Dijkstra from all 1000 nodes of a dense roadmap took 2.0 s, two thirds of the build): each batch of
+queries runs one Dijkstra per goal over the reversed roadmap (scipy, from a node standing for the
+goal, its edges the nodes' distances to it), which gives every node's cost to the goal and its next
+node on the way.
 
 ``prune_by_reach`` (ours): the critic is asked only about pairs that the env's own speed limit lets
 be an edge. An edge (``1 - Q`` below ``max_dist``) counts at most ``ceil(max_dist) - 1`` of the layer's
@@ -31,7 +35,8 @@ import time
 
 import numpy as np
 import torch
-from scipy.sparse.csgraph import shortest_path
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra, shortest_path
 
 from envs import keys
 from envs.spaces import reached
@@ -131,7 +136,7 @@ class BufferPRM(Planner):
             idx = torch.randperm(n_avail, generator=rng)[:n]
             states = buf.storage[idx][keys.T_STATE].to(self.context.device)
             rm = self._roadmap = {"version": version, "states": states, "nodes": self.context.spaces.f_state_to_goal(states),
-                                  "D": torch.empty(n, n, device=self.context.device), "rows": 0, "sp": None}
+                                  "D": torch.empty(n, n, device=self.context.device), "rows": 0, "graph": None}
             if self.sparsify is not None:  # candidates, of which the kept ones become the nodes
                 rm.update(cand_states=rm.pop("states"), cand_nodes=rm.pop("nodes"), D=torch.empty(0, 0, device=self.context.device),
                           kept=torch.zeros(0, dtype=torch.long, device=self.context.device))
@@ -148,14 +153,33 @@ class BufferPRM(Planner):
                 r0, r1 = rm["rows"], min(n, rm["rows"] + step)
                 rm["D"][r0:r1] = self._pair_steps(rm["states"][r0:r1], targets)
                 rm["rows"] = r1
-        if rm["sp"] is None:
+        if rm["graph"] is None:
             D = rm.pop("D")
             W = torch.where(D < self.max_dist, D, torch.zeros_like(D)).cpu().numpy().astype(np.float64)
-            np.fill_diagonal(W, 0.0)
-            sp_dist, pred = shortest_path(W, method="D", directed=True, return_predecessors=True)
-            rm.update(edges=torch.nonzero(torch.as_tensor(W) > 0),
-                      sp=torch.as_tensor(sp_dist, dtype=torch.float32, device=self.context.device), pred=pred)
+            np.fill_diagonal(W, 0.0)  # (every cost is >= 1 action: a 0 is no edge)
+            graph = csr_matrix(W)
+            rm.update(edges=torch.nonzero(torch.as_tensor(W) > 0), graph=graph, reversed=graph.T.tocsr())
         return True
+
+    def roadmap_costs(self) -> torch.Tensor:
+        """All-pairs shortest-path costs over the built roadmap ``(N, N)`` (actions; inf: no path), for
+        inspection and tests: queries never need them all."""
+        return torch.as_tensor(shortest_path(self._roadmap["graph"], method="D", directed=True), dtype=torch.float32)
+
+    def _to_goals(self, d_goal: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """``d_goal (N, B)``: each node's actions to each of B goals (masked: inf where no edge). Returns
+        every node's cost to each goal through the roadmap ``(B, N)`` and its next node on that path
+        ``(B, N)`` (``N + b``: goal b itself; < 0: none), from one Dijkstra per goal over the reversed
+        roadmap with a node ``N + b`` standing for goal b."""
+        rev = self._roadmap["reversed"]
+        N, B = d_goal.shape
+        dg = d_goal.double().cpu().numpy()
+        b_idx, n_idx = np.nonzero(np.isfinite(dg.T))  # goal-major: the goals' rows appended to the reversed roadmap's
+        indptr = np.concatenate([rev.indptr, rev.indptr[-1] + np.cumsum(np.bincount(b_idx, minlength=B))])
+        graph = csr_matrix((np.concatenate([rev.data, dg[n_idx, b_idx]]), np.concatenate([rev.indices, n_idx]), indptr),
+                           shape=(N + B, N + B))
+        cost, nxt = dijkstra(graph, directed=True, indices=np.arange(N, N + B), return_predecessors=True)
+        return cost[:, :N], nxt[:, :N]
 
     def _build_sparse(self, rm: dict, clock: BudgetClock) -> bool:
         """``sparsify`` (ours, after Sparse Graphical Memory): candidates join in chunks; one joins only if
@@ -194,7 +218,7 @@ class BufferPRM(Planner):
         return True
 
     def planner_data(self) -> PlannerData:
-        if self._roadmap is None or self._roadmap["sp"] is None:
+        if self._roadmap is None or self._roadmap["graph"] is None:
             return super().planner_data()
         return PlannerData(self._roadmap["nodes"].clone(), self._roadmap["edges"].clone())
 
@@ -232,7 +256,8 @@ class BufferPRM(Planner):
             direct = self._steps(self.dist(L, st, self._targets(gl)))  # (B,)
             stats = self.dist.stats
             stats.nodes, stats.iterations = rm["nodes"].shape[0], clock.iterations
-            plans = [self._answer(g, d_start[b], to_goal_raw[:, b], float(direct[b])) for b, (_, g) in enumerate(queries)]
+            cost, nxt = self._to_goals(self._masked(to_goal_raw))
+            plans = [self._answer(g, d_start[b], to_goal_raw[:, b], float(direct[b]), cost[b], nxt[b]) for b, (_, g) in enumerate(queries)]
             stats.wall_time = time.perf_counter() - t0
             for p in plans:
                 p.stats = _share(stats, len(plans))
@@ -241,46 +266,48 @@ class BufferPRM(Planner):
                 each(b, p)
         return plans
 
-    def _answer(self, goal, d_start: torch.Tensor, d_goal_raw: torch.Tensor, direct: float) -> PlanResult:
+    def _answer(self, goal, d_start: torch.Tensor, d_goal_raw: torch.Tensor, direct: float, cost_to_goal: np.ndarray,
+                nxt: np.ndarray) -> PlanResult:
         """One query's plan from its distances: start -> nodes ``(N,)`` (masked), nodes -> goal ``(N,)``
-        (in actions, unmasked) and start -> goal."""
+        (in actions, unmasked), start -> goal, and (``_to_goals``) each node's cost to the goal through
+        the roadmap and its next node on the way."""
         rm, L = self._roadmap, self.layer
-        d_goal = self._masked(d_goal_raw)
-        to_goal = (rm["sp"] + d_goal.unsqueeze(0)).amin(-1)  # (N,): node ~> goal through the roadmap
+        to_goal = torch.as_tensor(cost_to_goal, dtype=d_start.dtype, device=d_start.device)  # (N,): node ~> goal
         total = d_start + to_goal
         first = int(torch.argmin(total))
         query = {"goal": goal, "to_goal": to_goal}
         if direct < self.max_dist and direct <= float(total[first]):
             status, waypoints, cost = Status.EXACT, goal.unsqueeze(0), direct
         elif bool(torch.isfinite(total[first])):
-            last = int(torch.argmin(rm["sp"][first] + d_goal))
-            path = self._path(first, last)
+            path, n = [first], len(nxt)
+            while nxt[path[-1]] < n:  # along the next nodes until the one whose next is the goal
+                path.append(int(nxt[path[-1]]))
+                if nxt[path[-1]] < 0 or len(path) > n:
+                    raise RuntimeError("roadmap path broken")
             status, waypoints, cost = Status.EXACT, torch.cat([rm["nodes"][path], goal.unsqueeze(0)]), float(total[first])
         elif bool(torch.isfinite(d_start).any()):
             # the goal is not connected: go to the connected node the layer deems closest to it
-            reach = torch.isfinite(rm["sp"][int(torch.argmin(d_start))])
+            first = int(torch.argmin(d_start))
+            reach_cost, pred = dijkstra(rm["graph"], directed=True, indices=first, return_predecessors=True)
+            reach = torch.as_tensor(np.isfinite(reach_cost), device=d_goal_raw.device)
             last = int(torch.argmin(torch.where(reach, d_goal_raw, torch.full_like(d_goal_raw, float("inf")))))
-            path = self._path(int(torch.argmin(d_start)), last)
+            path = [last]
+            while path[-1] != first:
+                path.append(int(pred[path[-1]]))
+                if path[-1] < 0:
+                    raise RuntimeError("roadmap path broken")
+            path = path[::-1]
             status, waypoints, cost = Status.APPROXIMATE, torch.cat([rm["nodes"][path], goal.unsqueeze(0)]), float("inf")
         else:
             status, waypoints, cost = Status.FAILED, goal.unsqueeze(0), float("inf")
         return PlanResult(status, waypoints, L, cost, PlanStats(), query)
-
-    def _path(self, first: int, last: int) -> list[int]:
-        pred, out, j = self._roadmap["pred"], [last], last
-        while j != first:
-            j = int(pred[first, j])
-            if j < 0:
-                raise RuntimeError("roadmap path broken")
-            out.append(j)
-        return out[::-1]
 
     def select_waypoints(self, states: torch.Tensor, plans: list[PlanResult]) -> torch.Tensor:
         """``select_waypoint`` for B episodes, batched over (state, node) pairs: groups of episodes of
         up to ``_PAIRS_PER_PASS`` pairs a pass (bigger passes were slower here), one at a time for one."""
         if len(plans) == 1:
             return self.select_waypoint(states[0], plans[0]).unsqueeze(0)
-        n = self._roadmap["nodes"].shape[0] if self._roadmap is not None and self._roadmap.get("sp") is not None else 1
+        n = self._roadmap["nodes"].shape[0] if self._roadmap is not None and self._roadmap.get("graph") is not None else 1
         per = max(1, _PAIRS_PER_PASS // n)
         if len(plans) > per:
             return torch.cat([self.select_waypoints(states[i : i + per], plans[i : i + per]) for i in range(0, len(plans), per)])

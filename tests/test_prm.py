@@ -47,7 +47,7 @@ def test_edges_join_exactly_the_adjacent_nodes_and_shortest_paths_count_actions(
     order = _order(prm)
     edges = {(order[u], order[w]) for u, w in prm.planner_data().edges.tolist()}
     assert edges == {(a, b) for a in range(5) for b in range(5) if abs(a - b) == 1}
-    sp = prm._roadmap["sp"]
+    sp = prm.roadmap_costs()
     for u in range(5):
         for w in range(5):
             assert float(sp[u, w]) == pytest.approx(3.0 * abs(order[u] - order[w]))  # 3 actions a hop
@@ -123,6 +123,47 @@ def test_sparsify_must_be_below_max_dist():
         BufferPRM(max_dist=3.0, sparsify=3.0)
 
 
+def _asymmetric_agent(n_points: int = 150):
+    """A scripted layer 0 for which going up a column costs 3x going down, its buffer ``n_points`` uniform states."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+
+    def q0(s, g, a):
+        d = g - s
+        return -(d[..., 0].abs() + torch.where(d[..., 1] > 0, 3.0, 1.0) * d[..., 1].abs())
+
+    agent = plane_agent(1, 10, env, q0=q0)
+    pts = torch.rand(n_points, 2, generator=torch.Generator().manual_seed(0)) * 10.0
+    buf = TensorDictReplayBuffer(storage=LazyTensorStorage(200))
+    buf.extend(TensorDict({keys.T_STATE: pts}, batch_size=[len(pts)]))
+    agent.layers[0].buffer = buf
+    return agent
+
+
+def test_each_plan_is_the_all_pairs_shortest_route_in_the_direction_the_agent_walks():
+    """Plans come from one Dijkstra per goal over the reversed roadmap, not from all-pairs paths: with an
+    asymmetric critic each plan's cost is still the best start -> node ~> node -> goal route of the all-pairs
+    costs, and its hops (start, waypoints .. goal) are edges whose costs add up to it."""
+    agent = _asymmetric_agent()
+    prm = BufferPRM(n_nodes=150, max_dist=6.0, layer=0).setup(PlanningContext(agent))
+    prm.prepare(torch.Generator().manual_seed(0))
+    rm, sp = prm._roadmap, prm.roadmap_costs()
+    g = torch.Generator().manual_seed(7)
+    starts, goals = torch.rand(20, 2, generator=g) * 10.0, torch.rand(20, 2, generator=g) * 10.0
+    plans = prm.solve_many(starts, goals, budget=Budget(max_time=None, max_iterations=5), rng=torch.Generator())
+    through = 0
+    for s, q, plan in zip(starts, goals, plans):
+        d_start = prm._masked(prm._steps(prm.dist.from_one(0, s, rm["nodes"])))
+        d_goal = prm._masked(prm._steps(prm.dist.to_many(0, rm["states"], q)))
+        direct = float(prm._steps(prm.dist(0, s[None], q[None]))[0])
+        best = min(float((d_start[:, None] + sp + d_goal[None]).min()), direct if direct < 6.0 else float("inf"))
+        assert plan.status == Status.EXACT and plan.cost == pytest.approx(best, abs=1e-3)
+        pts = torch.cat([s[None], plan.waypoints])
+        hops = prm._steps(prm.dist(0, pts[:-1], pts[1:]))
+        assert bool((hops < 6.0).all()) and float(hops.sum()) == pytest.approx(plan.cost, abs=1e-3)
+        through += len(plan.waypoints) > 2
+    assert through > 5  # most plans pass several nodes
+
+
 def test_a_sparsified_roadmap_keeps_the_direction_of_an_asymmetric_critic():
     """A scripted layer 0 for which going up a column costs 3x going down: the roadmap's shortest
     paths equal those of a fresh pass over the kept nodes (each chunk's two passes stay in their
@@ -153,7 +194,7 @@ def test_a_sparsified_roadmap_keeps_the_direction_of_an_asymmetric_critic():
     for i in range(len(W)):
         W[i, i] = 0.0
     want = shortest_path(W, method="D", directed=True)
-    assert torch.allclose(rm["sp"].double(), torch.as_tensor(want), atol=1e-4)
+    assert torch.allclose(prm.roadmap_costs().double(), torch.as_tensor(want), atol=1e-4)
 
 
 def test_batched_waypoint_choice_matches_one_at_a_time():
@@ -214,7 +255,7 @@ def test_pruning_by_reach_keeps_the_oracle_roadmap_and_its_plans_with_fewer_crit
         costs.append(prm.dist.stats.q_evals)
     a, b = full._roadmap, pruned._roadmap
     assert torch.equal(a["nodes"], b["nodes"]) and torch.equal(a["edges"], b["edges"])
-    assert torch.allclose(a["sp"], b["sp"], atol=1e-4)
+    assert torch.allclose(full.roadmap_costs(), pruned.roadmap_costs(), atol=1e-4)
     assert costs[1] < 0.8 * costs[0]
     for x, y in zip(full.solve_many(starts, goals, budget=budget, rng=torch.Generator()),
                     pruned.solve_many(starts, goals, budget=budget, rng=torch.Generator())):
