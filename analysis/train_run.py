@@ -52,6 +52,14 @@ def check_resumable(saved: dict, now: dict, ref) -> None:
                           f"(e.g. {' '.join(f'{k}={a}' for k, a, _ in diff[:3] if not isinstance(a, list))}) or start a new run")
 
 
+def _short_episodes(steps_per_batch: int | None, limit: int) -> None:
+    """Say so when ``train.steps_per_batch`` cuts the training episodes short: the collector resets every batch."""
+    if steps_per_batch is not None and steps_per_batch < limit:
+        print(f"note: train.steps_per_batch={steps_per_batch} is below the episode limit ({limit} actions): the collector "
+              f"resets the envs every batch, so training episodes end after {steps_per_batch} actions (test episodes still "
+              f"get {limit}); for fresher weights with whole episodes lower train.num_envs instead", file=sys.stderr, flush=True)
+
+
 def _rounded_budget(total: int, frames_per_batch: int) -> None:
     """Say so when ``train.total_steps`` is not a whole number of collector batches (it is rounded up)."""
     if total % frames_per_batch:
@@ -94,6 +102,7 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
     else:
         tracker = NullTracker()
     frames_per_batch = t.num_envs * (t.steps_per_batch or limit)
+    _short_episodes(t.steps_per_batch, limit)
     workers = int(t.get("collector_workers", 1)) if t.collector == "async" else 1
     _rounded_budget(int(t.total_steps), frames_per_batch // workers)  # each async worker yields its own batches
     evaluator = None

@@ -28,7 +28,9 @@ train:
     memory_per_worker_gb: 2
     log_to_driver: false     # the actors' stdout / stderr in this process's
     runtime_env: null        # Ray's runtime_env for the actors (e.g. {working_dir: ., pip: [...]}) where the nodes lack this package
-  steps_per_batch: null      # collector steps per env per batch; null: the episode limit
+  steps_per_batch: null      # collector steps per env per batch; null: the episode limit. The envs reset every batch, so a value
+                             # below the limit also cuts the training episodes to it (on the ant, 100 of 700: .34 best by 1M
+                             # against .50-.68); for fresher weights lower num_envs instead
   learning_starts: 2_000     # env steps before updates begin
   updates_per_batch: 100     # gradient steps per layer after each batch (or a list, one per layer): 0.1 per env step here
   stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes

@@ -184,7 +184,20 @@ def test_a_budget_that_is_not_whole_batches_says_it_is_rounded(tmp_path, capsys)
                                           "train.learning_starts=100", "train.eval_episodes=2"])
     res = train_from_config(cfg, tmp_path)  # batches of 2 envs x 25 steps (H ** layers = 5 ** 2)
     assert res.env_steps == 350
-    assert "train.total_steps=310 is rounded up to 350 env steps" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "train.total_steps=310 is rounded up to 350 env steps" in err and "steps_per_batch" not in err
+
+
+def test_batches_shorter_than_an_episode_say_they_cut_the_training_episodes(tmp_path, capsys):
+    """The collector resets the envs every batch: ``train.steps_per_batch`` below the episode limit makes the
+    training episodes that short, and the run says so."""
+    from analysis.train_run import train_from_config
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["debug=ci", "layers=2", "train.total_steps=40", "train.num_envs=2",
+                                          "train.steps_per_batch=10", "train.learning_starts=100", "train.eval_episodes=2"])
+    train_from_config(cfg, tmp_path)
+    assert "train.steps_per_batch=10 is below the episode limit (25 actions)" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("make, message", [
