@@ -282,7 +282,7 @@ class BufferPRM(Planner):
             path, n = [first], len(nxt)
             while nxt[path[-1]] < n:  # along the next nodes until the one whose next is the goal
                 path.append(int(nxt[path[-1]]))
-                if nxt[path[-1]] < 0 or len(path) > n:
+                if path[-1] < 0 or len(path) > n:
                     raise RuntimeError("roadmap path broken")
             status, waypoints, cost = Status.EXACT, torch.cat([rm["nodes"][path], goal.unsqueeze(0)]), float(total[first])
         elif bool(torch.isfinite(d_start).any()):

@@ -93,7 +93,10 @@ class HACRRTConnect(HACRRT):
         ``random_goal_prob``, a uniform random point of G)."""
         sp, m = self.context.spaces, self.node_layer
         gt = q.goal_tree
-        target = q.tree.nodes[-1]
+        newest = len(q.tree) - 1
+        while newest in q.dead:  # (a lazy check's kill: the newest live node)
+            newest -= 1
+        target = q.tree.nodes[newest]
         # a random point instead when asked to, or when the last try toward this same newest node added nothing
         # (the same node and target would give the same proposal again)
         toward_newest = not (float(torch.rand((), generator=q.rng)) < self.random_goal_prob or q.failed_target == len(q.tree))

@@ -123,8 +123,9 @@ def test_sparsify_must_be_below_max_dist():
         BufferPRM(max_dist=3.0, sparsify=3.0)
 
 
-def _asymmetric_agent(n_points: int = 150):
-    """A scripted layer 0 for which going up a column costs 3x going down, its buffer ``n_points`` uniform states."""
+def _asymmetric_agent(n_points: int = 150, side: float = 10.0):
+    """A scripted layer 0 for which going up a column costs 3x going down, its buffer ``n_points`` states uniform
+    over ``[0, side]^2``."""
     env = PointMazeEnv(num_envs=1, seed=0)
 
     def q0(s, g, a):
@@ -132,7 +133,7 @@ def _asymmetric_agent(n_points: int = 150):
         return -(d[..., 0].abs() + torch.where(d[..., 1] > 0, 3.0, 1.0) * d[..., 1].abs())
 
     agent = plane_agent(1, 10, env, q0=q0)
-    pts = torch.rand(n_points, 2, generator=torch.Generator().manual_seed(0)) * 10.0
+    pts = torch.rand(n_points, 2, generator=torch.Generator().manual_seed(0)) * side
     buf = TensorDictReplayBuffer(storage=LazyTensorStorage(200))
     buf.extend(TensorDict({keys.T_STATE: pts}, batch_size=[len(pts)]))
     agent.layers[0].buffer = buf
@@ -162,6 +163,26 @@ def test_each_plan_is_the_all_pairs_shortest_route_in_the_direction_the_agent_wa
         assert bool((hops < 6.0).all()) and float(hops.sum()) == pytest.approx(plan.cost, abs=1e-3)
         through += len(plan.waypoints) > 2
     assert through > 5  # most plans pass several nodes
+
+
+def test_a_goal_out_of_the_roadmaps_reach_gets_the_path_to_the_reachable_node_nearest_it():
+    """No node within ``max_dist`` of the goal: the plan is approximate, through roadmap edges from the node
+    nearest the start to the node (among those it reaches) that the layer deems closest to the goal."""
+    agent = _asymmetric_agent(side=5.0)  # the roadmap in one corner of the 11 x 11 plane
+    prm = BufferPRM(n_nodes=150, max_dist=6.0, layer=0).setup(PlanningContext(agent))
+    prm.prepare(torch.Generator().manual_seed(0))
+    rm, sp = prm._roadmap, prm.roadmap_costs()
+    starts, goals = torch.tensor([[0.5, 0.5], [4.5, 0.5]]), torch.tensor([[10.5, 10.5], [10.5, 2.5]])
+    for s, q, plan in zip(starts, goals, prm.solve_many(starts, goals, budget=Budget(max_time=None, max_iterations=5),
+                                                        rng=torch.Generator())):
+        d_start = prm._masked(prm._steps(prm.dist.from_one(0, s, rm["nodes"])))
+        d_goal = prm._steps(prm.dist.to_many(0, rm["states"], q))
+        first = int(torch.argmin(d_start))
+        last = int(torch.argmin(torch.where(torch.isfinite(sp[first]), d_goal, torch.full_like(d_goal, float("inf")))))
+        assert plan.status == Status.APPROXIMATE and torch.equal(plan.waypoints[-1], q)
+        assert torch.equal(plan.waypoints[0], rm["nodes"][first]) and torch.equal(plan.waypoints[-2], rm["nodes"][last])
+        hops = prm._steps(prm.dist(0, plan.waypoints[:-2], plan.waypoints[1:-1]))
+        assert bool((hops < 6.0).all()) and len(plan.waypoints) > 3
 
 
 def test_a_sparsified_roadmap_keeps_the_direction_of_an_asymmetric_critic():
