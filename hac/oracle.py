@@ -55,7 +55,10 @@ class OracleLayer(nn.Module):
         self.buffer: TensorDictReplayBuffer | None = None
 
     def _flat(self, *xs: torch.Tensor):
-        shape = torch.broadcast_shapes(*(x.shape[:-1] for x in xs))
+        lead = [x.shape[:-1] for x in xs]
+        if all(sh == lead[0] for sh in lead) and len(lead[0]) == 1:  # the planners' case: (N, d) each, nothing to broadcast
+            return lead[0], list(xs)
+        shape = torch.broadcast_shapes(*lead)
         return shape, [x.expand(*shape, x.shape[-1]).reshape(-1, x.shape[-1]) for x in xs]
 
     def pi(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
