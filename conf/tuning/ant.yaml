@@ -13,12 +13,15 @@ agent:
   n_critics: 1              # what the ant checkpoints were trained with (the point maze's default is 2)
 train:
   total_steps: 4_000_000    # four rooms first reached 80% test success at ~3.0M env steps (63 min on 2 cores)
-  num_envs: 16
+  num_envs: 4               # with 150 updates a batch (below): the same updates per env step as 16 envs and 600, with weights
+                            # 4x fresher (2,800 env steps a batch); four rooms first at 50% at 0.60M / 0.50M env steps (seeds 0 / 1)
+                            # against 0.9M / 0.71M, the same peaks (.60 / .68 against .68 / .62), 509-583 env steps/s against 624
+                            # (bench/results/train_ant_b1024_r01_envs4_u150_s*.json)
   collector: async          # MuJoCo stepping in a worker process while this one updates
   collector_workers: 1      # 2 gave the same env steps/s here (457 vs 451): the updates are what limits it
   evaluator: async          # 50 test episodes of 500 actions: in another process, off the trainer's path
   learning_starts: 8_000
-  updates_per_batch: 600
+  updates_per_batch: 150
   eval_every: 100_000
   eval_episodes: 50
   checkpoint_every: 50_000

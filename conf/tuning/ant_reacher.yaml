@@ -5,6 +5,8 @@ defaults:
   - _self_
 train:
   total_steps: 1_500_000
+  num_envs: 16              # the reacher's figures were measured with 16 envs and 600 updates a batch (four rooms' 4 and 150 are untried here)
+  updates_per_batch: 600
 agent:                      # the values the reacher's figures were measured with (the four rooms' batch 1024 and
   batch_size: 256           # random_prob 0.1 are untried here)
   exploration:
