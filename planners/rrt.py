@@ -23,6 +23,10 @@ interpolated subgoal, try again at half the distance along the same line, up to 
 The straight line from a node to a subgoal around a wall corner cuts the corner, and the
 deterministic nearest-node choice then proposes the same rejected sample over and over.
 
+``lazy`` (ours, after OMPL's LazyRRT; off): a node joins without the collision check, and when one reaches
+the goal the unchecked edges of its path are checked in one ask; a failing edge kills its node and
+everything below it (never picked or returned again) and the search goes on.
+
 The search fixes (ours, off in the class, on in ``conf/planner/rrt.yaml``): ``connect`` (the node
 layer's goal joins the tree when the layer below deems it reachable), ``block`` (a node whose
 attempt toward a goal added nothing is not picked for it again). ``node_layer`` picks the layer
