@@ -128,3 +128,15 @@ def default_qmap_goal(env) -> torch.Tensor:
     centres = env.from_cells(free_cells(env.walls.cpu()).float() + 0.5)
     d = env.geodesic(centres[:1].expand_as(centres), centres)
     return centres[int(torch.argmax(torch.where(torch.isfinite(d), d, -1.0)))]
+
+
+def checkpoint_rank_correlations(path: str | Path, per_cell: int = 2) -> list[float]:
+    """Each layer's rank correlation of -Q with the geodesic distance to ``default_qmap_goal``, for the
+    checkpoint at ``path`` (on CPU, in the checkpoint's own env: point maze or ant)."""
+    from hac.checkpoint import load_checkpoint
+    from hac.factory import agent_from_checkpoint, build_checked
+
+    agent, spec = agent_from_checkpoint(load_checkpoint(path), "cpu")
+    env = build_checked(spec, 1, 0)
+    probe = QMapProbe(env.walls, default_qmap_goal(env), env.geodesic, per_cell, env.to_cells, env.from_cells)
+    return [round(c, 4) for c in probe(agent)[1]]

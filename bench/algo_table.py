@@ -1,7 +1,9 @@
-"""Benchmark table (not CI): the layers' learning algorithms side by side, from ``train_four_rooms.py`` JSONs.
+"""Benchmark table (not CI): the layers' learning algorithms side by side, from ``train_four_rooms.py`` JSONs
+(one per variant, its seeds inside) or ``train_ant.py`` JSONs (one per seed, grouped as ``name=a.json,b.json``).
 
     python bench/train_four_rooms.py --seeds 0 1 2 3 4 --out runs/ddpg.json <overrides>   # one file per variant
     python bench/algo_table.py runs/ddpg.json runs/sac.json ... --out bench/results/algo_table.json
+    python bench/algo_table.py sac=runs/sac_s0.json,runs/sac_s1.json ddpg=runs/ddpg_s0.json,...   # train_ant.py runs
 
 Per variant (one JSON each, named after the file): seeds that reached 50 / 80 / 90% test success,
 the median and worst env steps and wall time to each level over the seeds (a seed that never got
@@ -41,6 +43,19 @@ def row(name: str, report: dict) -> dict:
     return out
 
 
+def load_variant(arg: str) -> tuple[str, dict]:
+    """``path``: a ``train_four_rooms.py`` JSON, named after its file; ``name=path,path,...``: one
+    ``train_ant.py`` JSON per seed, made into the same form."""
+    if "=" not in arg:
+        return Path(arg).stem.removeprefix("table_"), json.loads(Path(arg).read_text())
+    name, paths = arg.split("=", 1)
+    reps = [json.loads(Path(p).read_text()) for p in paths.split(",") if p]
+    if not reps:
+        raise SystemExit(f"variant {name!r} names no JSON file: give {name}=a.json,b.json")
+    runs = [{**r, "seed": r.get("seed", r["config"]["seed"])} for r in reps]
+    return name, {"overrides": reps[0]["overrides"], "runs": runs}
+
+
 def _cell(x: dict) -> str:
     if x["env_steps_median"] is None:
         return f"{x['reached']} seeds"
@@ -60,10 +75,10 @@ def markdown(rows: list[dict]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("reports", nargs="+", help="train_four_rooms.py JSON files, one per variant")
+    ap.add_argument("reports", nargs="+", help="train_four_rooms.py JSON files, one per variant, or name=a.json,b.json (train_ant.py runs)")
     ap.add_argument("--out", default=None, help="write the rows (and the markdown) as JSON here")
     args = ap.parse_args()
-    rows = [row(Path(p).stem.removeprefix("table_"), json.loads(Path(p).read_text())) for p in args.reports]
+    rows = [row(*load_variant(p)) for p in args.reports]
     text = markdown(rows)
     print(text)
     if args.out:

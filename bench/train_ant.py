@@ -8,9 +8,10 @@ Defaults to ``env=ant layers=3`` (give ``env=ant_reacher`` etc. as overrides). T
 ``--out-dir`` and is tracked in MLflow like any ``train.py`` run; if the folder already holds
 ``checkpoints/last.pt`` the run resumes from it (replay buffers included), so a run cut short is
 continued by running the same command again. Writes JSON: env steps, wall time, env steps/s (with updates), the
-test-success curve, and the wall time / env steps at which test success first reached 50%, 80%
-and 90%. The JSON is also written from the checkpoint with ``--report-only`` (e.g. while the run
-is still going, from its last checkpoint). ``--fresh-pairs N`` also tests ``best.pt`` on N new
+test-success curve, the wall time / env steps at which test success first reached 50%, 80%
+and 90%, and each layer's Q-map rank correlation with the geodesic distance (``best.pt``). The
+JSON is also written from the checkpoint with ``--report-only`` (e.g. while the run is still
+going, from its last checkpoint). ``--fresh-pairs N`` also tests ``best.pt`` on N new
 pairs drawn like the test pairs (another seed): the best of many test runs on the same 50 pairs
 overstates what the agent does, and this figure does not.
 """
@@ -26,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from hydra import compose, initialize_config_dir  # noqa: E402
 
+from analysis.qmap_probe import checkpoint_rank_correlations  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
@@ -43,7 +45,7 @@ def report(state: dict, overrides: list[str]) -> dict:
         first[f"{int(lv * 100)}%"] = None if hit is None else {"wall_time": hit["wall_time"], "env_steps": hit["env_steps"]}
     cfg = state["config"]
     return {
-        "overrides": overrides,
+        "overrides": overrides, "seed": cfg["seed"],
         "env": cfg["env"]["name"], "layers": cfg["layers"], "H": cfg["agent"]["H"],
         "env_steps": c["env_steps"], "wall_time": round(c["wall_time"], 1),
         "env_steps_per_s": round(c["env_steps"] / max(c["wall_time"], 1e-9), 1),
@@ -97,9 +99,11 @@ def main() -> None:
     if args.report_only and not args.overrides and prev.exists():  # the run's own overrides, not this command's
         overrides = json.loads(prev.read_text()).get("overrides", overrides)
     rep = report(load_checkpoint(last), overrides)
+    best = last.parent / "best.pt"
+    best = best if best.exists() else last
+    rep["qmap_rank_corr"] = checkpoint_rank_correlations(best)  # as bench/train_four_rooms.py: best.pt's layers
     if args.fresh_pairs > 0:
-        best = last.parent / "best.pt"
-        rep["fresh_test"] = fresh_test(best if best.exists() else last, args.fresh_pairs, args.pair_seed)
+        rep["fresh_test"] = fresh_test(best, args.fresh_pairs, args.pair_seed)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(args.json).with_suffix(".tmp")
     tmp.write_text(json.dumps(rep, indent=1))

@@ -23,11 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from analysis.qmap_probe import QMapProbe, default_qmap_goal  # noqa: E402
+from analysis.qmap_probe import checkpoint_rank_correlations  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
-from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
-from hac.factory import agent_from_checkpoint, build_checked  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 
@@ -37,13 +35,6 @@ def first_reach(curve, level):
         if p.success >= level:
             return {"wall_time": round(p.wall_time, 2), "env_steps": p.env_steps}
     return None
-
-
-def qmap_correlations(checkpoint: Path) -> list[float]:
-    """Each layer's rank correlation of -Q with the geodesic distance to the probe's goal."""
-    agent, spec = agent_from_checkpoint(load_checkpoint(checkpoint), "cpu")
-    env = build_checked(spec, 1, 0)
-    return [round(c, 4) for c in QMapProbe(env.walls, default_qmap_goal(env), env.geodesic, per_cell=2)(agent)[1]]
 
 
 def main() -> None:
@@ -60,7 +51,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as out:
             res = train_from_config(cfg, out)
             best = res.last_checkpoint.parent / "best.pt"
-            corr = qmap_correlations(best if best.exists() else res.last_checkpoint)
+            corr = checkpoint_rank_correlations(best if best.exists() else res.last_checkpoint)
         run = {
             "seed": seed,
             "env_steps": res.env_steps,

@@ -11,6 +11,8 @@ dominated (``bench/geodesic_speed.py``).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import torch
 
@@ -114,7 +116,8 @@ class GeodesicDistance:
         n_rows, n_cols = self._walls.shape
         cell = np.floor(p).astype(np.int64)
         inside = (cell[..., 0] >= 0) & (cell[..., 0] < n_rows) & (cell[..., 1] >= 0) & (cell[..., 1] < n_cols)
-        return inside & ~self._walls[cell[..., 0].clip(0, n_rows - 1), cell[..., 1].clip(0, n_cols - 1)]
+        r, c = np.minimum(np.maximum(cell[..., 0], 0), n_rows - 1), np.minimum(np.maximum(cell[..., 1], 0), n_cols - 1)
+        return inside & ~self._walls[r, c]
 
     def _to_corners(self, p: np.ndarray) -> np.ndarray:
         """``(N, 2) -> (N, C)`` straight distance to each visible corner, ``inf`` if hidden."""
@@ -144,6 +147,39 @@ class GeodesicDistance:
         best = np.where(clear[:, 0], -1, (pa + to_q).argmin(-1))
         return np.where(clear[:, :1], q, self._c[best.clip(0)]), best
 
+    def _start(self, p: np.ndarray, q: np.ndarray, skip: float):
+        """What a walk from ``p`` to ``q`` needs, from one visibility test of both ends (p to q and the
+        corners, q to the corners): ``q_to_c (N, C)`` straight distance from q to each corner it sees
+        (inf if hidden), ``to_q (N, C)`` path length from each corner to q, and the first waypoint
+        ``w (N, 2)`` from p and which corner it is ``at (N,)`` (-1: q), and whether a path joins p and q
+        ``(N,)`` (both free, and q in sight or a corner in sight that leads to q). The maze has corners."""
+        n, n_c = len(p), len(self._c)
+        c = np.broadcast_to(self._c[None], (n, n_c, 2))
+        starts = np.concatenate([np.broadcast_to(p[:, None], (n, 1 + n_c, 2)), np.broadcast_to(q[:, None], (n, n_c, 2))], 1)
+        ends = np.concatenate([q[:, None], c, c], 1)  # (N, 1 + 2C, 2): p -> q, p -> corners, q -> corners
+        clear = _clear(starts, ends, self._lo, self._hi)
+        dist = _norm(ends - starts)
+        q_to_c = np.where(clear[:, 1 + n_c :], dist[:, 1 + n_c :], np.inf)
+        to_q = (self._corner_dist[None] + q_to_c[:, None]).min(-1)
+        sees = clear[:, 1 : 1 + n_c]
+        pa = np.where(sees & (dist[:, 1 : 1 + n_c] >= skip), dist[:, 1 : 1 + n_c], np.inf)
+        at = np.where(clear[:, 0], -1, (pa + to_q).argmin(-1))
+        joined = (clear[:, 0] | (sees & np.isfinite(to_q)).any(-1)) & self._free(p) & self._free(q)
+        return q_to_c, to_q, np.where(clear[:, :1], q, self._c[at.clip(0)]), at, joined
+
+    def _to_goals(self, p: np.ndarray, goals: WalkGoals) -> np.ndarray:
+        """``(N,)`` path length from each ``p (N, 2)`` to the goals of an earlier walk, whose corner
+        distances ``to_q`` are reused: one visibility test, from p to q and the corners."""
+        q = goals.q
+        if goals.to_q is None:  # no corners: the straight segment or nothing
+            d = np.where(_clear(p, q, self._lo, self._hi), _norm(p - q), np.inf)
+        else:
+            targets = np.concatenate([q[:, None], np.broadcast_to(self._c[None], (len(p), len(self._c), 2))], 1)
+            clear = _clear(np.broadcast_to(p[:, None], targets.shape), targets, self._lo, self._hi)
+            dist = np.where(clear, _norm(targets - p[:, None]), np.inf)
+            d = np.minimum(dist[:, 0], (dist[:, 1:] + goals.to_q).min(-1))
+        return np.where(self._free(p) & self._free(q), d, np.inf)
+
     # -- torch at the interface -------------------------------------------------------------
     def __call__(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         p, q = _np(p).reshape(-1, 2), _np(q).reshape(-1, 2)
@@ -163,18 +199,21 @@ class GeodesicDistance:
         p2, q2 = _np(p), _np(q)
         return torch.from_numpy(self._first_hop(p2, q2, self._corners_to(q2), skip)[0]).float()
 
-    def walk(self, p: torch.Tensor, q: torch.Tensor, length: torch.Tensor | float) -> torch.Tensor:
+    def walk(self, p: torch.Tensor, q: torch.Tensor, length: torch.Tensor | float, info: bool = False):
         """The point ``length`` along the shortest path from ``p`` toward ``q`` (``q`` if the path is
-        shorter). ``(N, 2), (N, 2), (N,) | float -> (N, 2)``."""
+        shorter). ``(N, 2), (N, 2), (N,) | float -> (N, 2)``.
+
+        ``info=True`` also returns the ``WalkGoals`` handle that ``distance_to`` takes to measure other
+        points to the same ``q`` (what the walk computed for q is not computed again), which also says
+        where a path joins p and q."""
         cur, q2 = _np(p).copy(), _np(q)
         left = np.broadcast_to(_np(length), (len(cur),)).copy()
         if len(self._c):
-            q_to_c = self._to_corners(q2)  # (N, C): which corners see q, and how far
-            to_q = (self._corner_dist[None] + q_to_c[:, None]).min(-1)  # (N, C): path length from each corner to q
-            w, at = self._first_hop(cur, q2, to_q, 1e-4)  # the one visibility test from p: the path's later hops
-            rows = np.arange(len(cur))                    # start at corners, whose visibility is precomputed
+            q_to_c, to_q, w, at, joined = self._start(cur, q2, 1e-4)  # the one visibility test: the path's later hops
+            rows = np.arange(len(cur))                            # start at corners, whose visibility is precomputed
         else:
-            w, at = q2, np.full(len(cur), -1)
+            w, at, to_q = q2, np.full(len(cur), -1), None
+            joined = _clear(cur, q2, self._lo, self._hi) & self._free(cur) & self._free(q2)
         for _ in range(len(self._c) + 1):
             active = left > 0
             if not active.any():
@@ -190,4 +229,19 @@ class GeodesicDistance:
             nxt = (self._hop[a] + to_q).argmin(-1)
             at = np.where(sees_q, -1, nxt)
             w = np.where(sees_q[:, None], q2, self._c[nxt])
-        return torch.from_numpy(cur).float()
+        out = torch.from_numpy(cur).float()
+        return (out, WalkGoals(q2, to_q, joined)) if info else out
+
+    def distance_to(self, p: torch.Tensor, goals: WalkGoals) -> torch.Tensor:
+        """``d(p, q) (N,)`` (float64) for ``p (N, 2)`` and the goals ``q`` of an earlier ``walk(..., info=True)``."""
+        return torch.from_numpy(self._to_goals(_np(p).reshape(-1, 2), goals))
+
+
+class WalkGoals(NamedTuple):
+    """The goals of a ``GeodesicDistance.walk`` (``q (N, 2)``) with each corner's path length to its
+    goal (``to_q (N, C)``; None in a maze without corners), for ``distance_to``; ``joined (N,)``: a path
+    joins the walk's start and its goal (else the walk went nowhere real)."""
+
+    q: np.ndarray
+    to_q: np.ndarray | None
+    joined: np.ndarray

@@ -88,10 +88,12 @@ def move(
 def _substeps(xp, blocked, pos, delta, n_rows: int, n_cols: int, n_substeps: int, trace: bool):
     """``move``'s substeps with the array module ``xp`` (``torch`` or ``numpy``; the same operations)."""
     stride = n_cols + 2
-    as_index = (lambda x: x.astype(np.int64)) if xp is np else (lambda x: x.long())
-
-    def cell(x, n: int):  # padded cell index along one axis
-        return as_index(xp.floor(x).clip(-1, n) + 1)
+    if xp is np:  # two ufuncs: ndarray.clip's Python wrapper costs more than the arithmetic on these small arrays
+        def cell(x, n: int):  # padded cell index along one axis
+            return (np.minimum(np.maximum(np.floor(x), -1), n) + 1).astype(np.int64)
+    else:
+        def cell(x, n: int):
+            return (xp.floor(x).clip(-1, n) + 1).long()
 
     row, col = pos[:, 0], pos[:, 1]
     r_cell, c_cell = cell(row, n_rows), cell(col, n_cols)

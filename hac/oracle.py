@@ -21,11 +21,14 @@ executor really reaches the goals); on an env whose motion it cannot script (the
 critic for planning tests, not an agent to execute.
 
 Paths keep ``corner_margin`` (in cells) away from wall corners so that following them never grazes a wall.
+``Q(s, g, pi(s, g))``, what the planners ask, reuses what ``pi``'s walk computed for ``g`` (the same
+values, about half the geodesic work).
 """
 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict
@@ -68,20 +71,39 @@ class OracleLayer(nn.Module):
             if self.motion is None:  # no gait to script: zero controls (Q_0 scores the ideal step)
                 return torch.zeros(*shape, self.action_box.dim, device=s.device)
             # one full step along the path, around a corner rather than stopping at it
-            a = (self.geo.walk(sc, gc, self.step) - sc).clamp(-1.0, 1.0)
+            w, goals = self.geo.walk(sc, gc, self.step, info=True)
+            a = (w - sc).clamp(-1.0, 1.0)
         else:
-            a = self.geo.walk(sc, gc, self.reach)
-            a = self.spaces.f_goal_to_subgoal(a)  # a subgoal in V (the identity on the point maze)
-        return a.to(s.device).reshape(*shape, a.shape[-1])
+            w, goals = self.geo.walk(sc, gc, self.reach, info=True)
+            a = self.spaces.f_goal_to_subgoal(w)  # a subgoal in V (the identity on the point maze)
+        out = a.to(s.device).reshape(*shape, a.shape[-1])
+        self._memo = _Memo(s, g, out, (s._version, g._version, out._version), goals)
+        return out
+
+    def _recall(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> _Memo | None:
+        """What ``pi(s, g)`` computed, if ``a`` is the very action it returned for these very ``s, g``
+        (unchanged since): ``Q(s, g, pi(s, g))``, the planners' distance, then needs no second walk."""
+        m = getattr(self, "_memo", None)
+        if m is None or m.s is not s or m.g is not g or m.a is not a or m.versions != (s._version, g._version, a._version):
+            return None
+        return m
 
     def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
+        memo = self._recall(s, g, a)
         shape, (s2, g2, a2) = self._flat(s[..., :2], g[..., :2], a)
-        if self.index == 0:
+        if memo is not None and self.index > 0:
+            # its own subgoal: walked at most `reach` along a path (feasible where one joins s and g); from there
+            # to g with g's corner distances reused
+            landing = a2[:, :2]
+            d = self.geo.distance_to(landing, memo.goals).float().to(s.device)
+            feasible = torch.from_numpy(memo.goals.joined).to(s.device)
+        elif self.index == 0:
             if self.motion is None:
-                landing = self.geo.walk(s2.cpu(), g2.cpu(), self.step).to(s.device)
+                landing, goals = self.geo.walk(s2.cpu(), g2.cpu(), self.step, info=True)
+                landing, d = landing.to(s.device), self.geo.distance_to(landing, goals).float().to(s.device)
             else:
                 landing = self.motion(s2.cpu(), a2.cpu()).to(s.device)
-            d = self.geo(landing, g2)
+                d = self.geo.distance_to(landing, memo.goals).float().to(s.device) if memo is not None else self.geo(landing, g2)
             feasible = torch.ones(len(s2), dtype=torch.bool, device=s.device)
         else:
             landing = a2[:, :2]
@@ -92,6 +114,17 @@ class OracleLayer(nn.Module):
         q = torch.where(feasible & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
         q = q.reshape(shape)
         return q.unsqueeze(0) if reduce is None else q
+
+
+class _Memo(NamedTuple):
+    """An oracle layer's last ``pi`` call: its inputs and action (with their version counters) and the
+    walk's goals, with their corner distances (``_GeoInG.distance_to``)."""
+
+    s: torch.Tensor
+    g: torch.Tensor
+    a: torch.Tensor
+    versions: tuple[int, int, int]
+    goals: object
 
 
 class _GeoInG:
@@ -110,8 +143,14 @@ class _GeoInG:
     def next_waypoint(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         return self.from_cells(self.paths.next_waypoint(self.to_cells(p), self.to_cells(q)))
 
-    def walk(self, p: torch.Tensor, q: torch.Tensor, length: float) -> torch.Tensor:
-        return self.from_cells(self.paths.walk(self.to_cells(p), self.to_cells(q), length / self.scale))
+    def walk(self, p: torch.Tensor, q: torch.Tensor, length: float, info: bool = False):
+        """``GeodesicDistance.walk`` in G; ``info=True``: also the goals handle for ``distance_to``."""
+        out = self.paths.walk(self.to_cells(p), self.to_cells(q), length / self.scale, info)
+        return (self.from_cells(out[0]), out[1]) if info else self.from_cells(out)
+
+    def distance_to(self, p: torch.Tensor, goals) -> torch.Tensor:
+        """``d(p, q)`` in G units (float64) to the goals of an earlier ``walk(..., info=True)``."""
+        return self.paths.distance_to(self.to_cells(p.cpu().float()), goals) * self.scale
 
 
 class OracleAgent(HACAgent):

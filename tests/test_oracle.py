@@ -80,3 +80,33 @@ def test_buffers_hold_free_states():
     env, agent = _oracle()
     st = agent.layers[0].buffer.storage[torch.arange(100)]["state"]
     assert bool(is_free(env.walls, st).all())
+
+
+def test_q_of_its_own_action_reuses_the_walk_and_equals_q_computed_afresh():
+    """``Q(s, g, pi(s, g))``, the planners' distance, reuses what ``pi``'s walk computed (``_Memo``).
+    It must equal Q computed afresh for the same action (a copy, which the memo does not know), on
+    every layer, with starts and goals in walls (no path: a subgoal there is infeasible) among them,
+    and not apply to an action changed in place after ``pi`` returned it."""
+    from tests.mazes import HELD_OUT
+
+    worlds = [PointMazeEnv(maze=HELD_OUT["spiral"], num_envs=1, seed=0), PointMazeEnv(resize_factor=1, num_envs=1, seed=0)]
+    for env in worlds:
+        agent = OracleAgent(env, 3, 5, buffer_states=0)
+        gen = torch.Generator().manual_seed(1)
+        n_rows, n_cols = env.walls.shape
+        anywhere = torch.rand(400, 2, generator=gen) * torch.tensor([n_rows, n_cols])  # some inside walls
+        s = torch.cat([env.sample_free(400, gen), anywhere])
+        g = torch.cat([anywhere, env.sample_free(400, gen)])
+        S = agent.spaces.f_goal_to_state(s)
+        walled = ~(is_free(env.walls, s) & is_free(env.walls, g))
+        assert 50 < int(walled.sum()) < 700
+        for i in range(3):
+            gi = g if i == 2 else agent.spaces.f_goal_to_subgoal(g)
+            a = agent.pi(i, S, gi)
+            fresh = agent.Q(i, S, gi, a.clone())
+            a = agent.pi(i, S, gi)
+            assert torch.equal(agent.Q(i, S, gi, a), fresh), i
+            assert bool((fresh[walled] == -agent.H).all())
+            a.add_(0.7)  # changed in place: Q must score the new action
+            assert torch.equal(agent.Q(i, S, gi, a), agent.Q(i, S, gi, a.clone()))
+            assert not torch.equal(agent.Q(i, S, gi, agent.pi(i, S, gi) + 0.7), fresh)
