@@ -77,12 +77,15 @@ class OracleLayer(nn.Module):
             w, goals = self.geo.walk(sc, gc, self.reach, info=True)
             a = self.spaces.f_goal_to_subgoal(w)  # a subgoal in V (the identity on the point maze)
         out = a.to(s.device).reshape(*shape, a.shape[-1])
-        self._memo = _Memo(s, g, out, (s._version, g._version, out._version), goals)
+        # inference tensors keep no version counter to check: nothing to remember under torch.inference_mode
+        plain = not (s.is_inference() or g.is_inference() or out.is_inference())
+        self._memo = _Memo(s, g, out, (s._version, g._version, out._version), goals) if plain else None
         return out
 
     def _recall(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> _Memo | None:
         """What ``pi(s, g)`` computed, if ``a`` is the very action it returned for these very ``s, g``
-        (unchanged since): ``Q(s, g, pi(s, g))``, the planners' distance, then needs no second walk."""
+        (unchanged since, as far as the version counters see: a write through ``.data`` or ``.numpy()`` is
+        not seen): ``Q(s, g, pi(s, g))``, the planners' distance, then needs no second walk."""
         m = getattr(self, "_memo", None)
         if m is None or m.s is not s or m.g is not g or m.a is not a or m.versions != (s._version, g._version, a._version):
             return None
@@ -95,15 +98,15 @@ class OracleLayer(nn.Module):
             # its own subgoal: walked at most `reach` along a path (feasible where one joins s and g); from there
             # to g with g's corner distances reused
             landing = a2[:, :2]
-            d = self.geo.distance_to(landing, memo.goals).float().to(s.device)
+            d = self.geo.distance_to(landing, memo.goals).to(s.device)
             feasible = torch.from_numpy(memo.goals.joined).to(s.device)
         elif self.index == 0:
             if self.motion is None:
                 landing, goals = self.geo.walk(s2.cpu(), g2.cpu(), self.step, info=True)
-                landing, d = landing.to(s.device), self.geo.distance_to(landing, goals).float().to(s.device)
+                landing, d = landing.to(s.device), self.geo.distance_to(landing, goals).to(s.device)
             else:
                 landing = self.motion(s2.cpu(), a2.cpu()).to(s.device)
-                d = self.geo.distance_to(landing, memo.goals).float().to(s.device) if memo is not None else self.geo(landing, g2)
+                d = self.geo.distance_to(landing, memo.goals).to(s.device) if memo is not None else self.geo(landing, g2)
             feasible = torch.ones(len(s2), dtype=torch.bool, device=s.device)
         else:
             landing = a2[:, :2]
@@ -149,8 +152,9 @@ class _GeoInG:
         return (self.from_cells(out[0]), out[1]) if info else self.from_cells(out)
 
     def distance_to(self, p: torch.Tensor, goals) -> torch.Tensor:
-        """``d(p, q)`` in G units (float64) to the goals of an earlier ``walk(..., info=True)``."""
-        return self.paths.distance_to(self.to_cells(p.cpu().float()), goals) * self.scale
+        """``d(p, q)`` in G units to the goals of an earlier ``walk(..., info=True)``, float32 as ``__call__``
+        rounds it (to float32 first, then scaled)."""
+        return self.paths.distance_to(self.to_cells(p.cpu().float()), goals).float() * self.scale
 
 
 class OracleAgent(HACAgent):

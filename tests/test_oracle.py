@@ -82,31 +82,41 @@ def test_buffers_hold_free_states():
     assert bool(is_free(env.walls, st).all())
 
 
-def test_q_of_its_own_action_reuses_the_walk_and_equals_q_computed_afresh():
-    """``Q(s, g, pi(s, g))``, the planners' distance, reuses what ``pi``'s walk computed (``_Memo``).
-    It must equal Q computed afresh for the same action (a copy, which the memo does not know), on
-    every layer, with starts and goals in walls (no path: a subgoal there is infeasible) among them,
-    and not apply to an action changed in place after ``pi`` returned it."""
+def test_q_of_its_own_action_reuses_the_walk_and_equals_q_computed_afresh(monkeypatch):
+    """``Q(s, g, pi(s, g))``, the planners' distance, reuses what ``pi``'s walk computed (``_Memo``): no
+    fresh geodesic query. It must equal Q computed afresh for the same action (a copy, which the memo
+    does not know) bit for bit, on every layer: the spiral, FourRooms, a maze without corners and the
+    ant's four rooms (3 m cells, so G's units are not the geodesic's; layer 0 without a gait), with
+    starts and goals in walls (no path: a subgoal there is infeasible) and one goal for every start
+    (broadcast) among them. An action changed in place after ``pi`` returned it is scored afresh."""
+    from envs.ant_maze import AntMazeEnv
+    from hac.oracle import _GeoInG
     from tests.mazes import HELD_OUT
 
-    worlds = [PointMazeEnv(maze=HELD_OUT["spiral"], num_envs=1, seed=0), PointMazeEnv(resize_factor=1, num_envs=1, seed=0)]
+    queries = [0]
+    fresh_query = _GeoInG.__call__
+    monkeypatch.setattr(_GeoInG, "__call__", lambda self, p, q: (queries.__setitem__(0, queries[0] + 1), fresh_query(self, p, q))[1])
+    worlds = [PointMazeEnv(maze=HELD_OUT["spiral"], num_envs=1, seed=0), PointMazeEnv(resize_factor=1, num_envs=1, seed=0),
+              PointMazeEnv(maze=["0000", "0000", "0000"], num_envs=1, seed=0), AntMazeEnv(num_envs=1, cell=3.0, seed=0)]
     for env in worlds:
         agent = OracleAgent(env, 3, 5, buffer_states=0)
         gen = torch.Generator().manual_seed(1)
-        n_rows, n_cols = env.walls.shape
-        anywhere = torch.rand(400, 2, generator=gen) * torch.tensor([n_rows, n_cols])  # some inside walls
-        s = torch.cat([env.sample_free(400, gen), anywhere])
-        g = torch.cat([anywhere, env.sample_free(400, gen)])
+        lo, hi = env.from_cells(torch.zeros(2)), env.from_cells(torch.tensor(env.walls.shape, dtype=torch.float32))
+        anywhere = torch.minimum(lo, hi) + torch.rand(300, 2, generator=gen) * (hi - lo).abs()  # some inside walls
+        s = torch.cat([env.sample_free(300, gen), anywhere])
+        g = torch.cat([anywhere, env.sample_free(300, gen)])
         S = agent.spaces.f_goal_to_state(s)
-        walled = ~(is_free(env.walls, s) & is_free(env.walls, g))
-        assert 50 < int(walled.sum()) < 700
+        walled = ~(env.is_free(s) & env.is_free(g))
+        assert int(walled.sum()) > 30 or not bool(env.walls.any())
         for i in range(3):
-            gi = g if i == 2 else agent.spaces.f_goal_to_subgoal(g)
-            a = agent.pi(i, S, gi)
-            fresh = agent.Q(i, S, gi, a.clone())
-            a = agent.pi(i, S, gi)
-            assert torch.equal(agent.Q(i, S, gi, a), fresh), i
-            assert bool((fresh[walled] == -agent.H).all())
-            a.add_(0.7)  # changed in place: Q must score the new action
-            assert torch.equal(agent.Q(i, S, gi, a), agent.Q(i, S, gi, a.clone()))
-            assert not torch.equal(agent.Q(i, S, gi, agent.pi(i, S, gi) + 0.7), fresh)
+            for gi in (g, g[:1]):  # one goal per start, one goal for all
+                gi = gi if i == 2 else agent.spaces.f_goal_to_subgoal(gi)
+                fresh = agent.Q(i, S, gi, agent.pi(i, S, gi).clone())
+                a = agent.pi(i, S, gi)
+                queries[0] = 0
+                assert torch.equal(agent.Q(i, S, gi, a), fresh), (env, i)
+                assert queries[0] == 0  # the walk's goals were reused
+                if i > 0 and gi.shape == g.shape:  # (layer 0's motion can leave a wall cell)
+                    assert bool((fresh[walled] == -agent.H).all())
+                a.add_(0.7)  # changed in place: Q must score the new action
+                assert torch.equal(agent.Q(i, S, gi, a), agent.Q(i, S, gi, a.clone()))
