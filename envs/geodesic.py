@@ -138,11 +138,14 @@ class GeodesicDistance:
             direct = np.minimum(direct, (via_b + qb).min(-1))
         return np.where(self._free(p) & self._free(q), direct, np.inf)
 
+    def _sight(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """From each ``p (N, 2)`` to its ``q`` and to every corner: segment clear and straight length, ``(N, 1 + C)`` each."""
+        targets = np.concatenate([q[:, None], np.broadcast_to(self._c[None], (len(p), len(self._c), 2))], 1)  # (N, 1 + C, 2)
+        return _clear(np.broadcast_to(p[:, None], targets.shape), targets, self._lo, self._hi), _norm(targets - p[:, None])
+
     def _first_hop(self, p: np.ndarray, q: np.ndarray, to_q: np.ndarray, skip: float) -> tuple[np.ndarray, np.ndarray]:
         """The next waypoint from ``p`` toward ``q`` ``(N, 2)`` and which corner it is ``(N,)`` (-1: ``q`` itself)."""
-        targets = np.concatenate([q[:, None], np.broadcast_to(self._c[None], (len(p), len(self._c), 2))], 1)  # (N, 1 + C, 2)
-        clear = _clear(np.broadcast_to(p[:, None], targets.shape), targets, self._lo, self._hi)
-        dist = _norm(targets - p[:, None])
+        clear, dist = self._sight(p, q)
         pa = np.where(clear[:, 1:] & (dist[:, 1:] >= skip), dist[:, 1:], np.inf)
         best = np.where(clear[:, 0], -1, (pa + to_q).argmin(-1))
         return np.where(clear[:, :1], q, self._c[best.clip(0)]), best
@@ -174,9 +177,8 @@ class GeodesicDistance:
         if goals.to_q is None:  # no corners: the straight segment or nothing
             d = np.where(_clear(p, q, self._lo, self._hi), _norm(p - q), np.inf)
         else:
-            targets = np.concatenate([q[:, None], np.broadcast_to(self._c[None], (len(p), len(self._c), 2))], 1)
-            clear = _clear(np.broadcast_to(p[:, None], targets.shape), targets, self._lo, self._hi)
-            dist = np.where(clear, _norm(targets - p[:, None]), np.inf)
+            clear, dist = self._sight(p, q)
+            dist = np.where(clear, dist, np.inf)
             d = np.minimum(dist[:, 0], (dist[:, 1:] + goals.to_q).min(-1))
         return np.where(self._free(p) & self._free(q), d, np.inf)
 

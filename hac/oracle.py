@@ -36,7 +36,7 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs import keys
-from envs.geodesic import GeodesicDistance
+from envs.geodesic import GeodesicDistance, WalkGoals
 from envs.grid_maze import move
 from envs.spaces import reached
 from hac.agent import HACAgent
@@ -127,7 +127,7 @@ class _Memo(NamedTuple):
     g: torch.Tensor
     a: torch.Tensor
     versions: tuple[int, int, int]
-    goals: object
+    goals: WalkGoals
 
 
 class _GeoInG:
@@ -151,7 +151,7 @@ class _GeoInG:
         out = self.paths.walk(self.to_cells(p), self.to_cells(q), length / self.scale, info)
         return (self.from_cells(out[0]), out[1]) if info else self.from_cells(out)
 
-    def distance_to(self, p: torch.Tensor, goals) -> torch.Tensor:
+    def distance_to(self, p: torch.Tensor, goals: WalkGoals) -> torch.Tensor:
         """``d(p, q)`` in G units to the goals of an earlier ``walk(..., info=True)``, float32 as ``__call__``
         rounds it (to float32 first, then scaled)."""
         return self.paths.distance_to(self.to_cells(p.cpu().float()), goals).float() * self.scale
