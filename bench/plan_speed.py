@@ -5,7 +5,7 @@ RRT-Connect on the true map as the classical reference, in one run.
     pip install ompl   # for the reference column (skipped, and said so, when it is missing)
 
 Per planner (``conf/planner/<name>.yaml`` as shipped) and maze: median / p90 solve time, exact /
-approximate / failed counts, Q and pi evaluations and iterations per solve, and the share of the
+approximate / failed counts, Q and pi evaluations, critic passes and iterations per solve, and the share of the
 solve spent inside the agent's ``pi`` / ``Q`` (for the oracle: its geodesic computations). Mazes:
 the held-out test mazes (``tests/mazes.py``, uniform pairs) and FourRooms at resize 1 and 5
 (cross-room pairs). The PRM's roadmap is built once per maze (``prepare``), timed apart. OMPL's
@@ -74,7 +74,7 @@ def pct(xs, q):
 
 def time_planner(planner, agent, timer, starts, goals, budget):
     build = planner.prepare(torch.Generator().manual_seed(0))  # a roadmap: built once, timed apart from the queries
-    times, inside, q, p, it, status = [], [], [], [], [], {"exact": 0, "approximate": 0, "failed": 0}
+    times, inside, q, p, n, it, status = [], [], [], [], [], [], {"exact": 0, "approximate": 0, "failed": 0}
     for s, g in zip(starts, goals):
         s_in = agent.spaces.f_goal_to_state(s) if s.shape[-1] != agent.spaces.state.dim else s
         timer.seconds = 0.0
@@ -83,11 +83,13 @@ def time_planner(planner, agent, timer, starts, goals, budget):
         inside.append(timer.seconds)
         q.append(r.stats.q_evals)
         p.append(r.stats.pi_evals)
+        n.append(r.stats.passes)
         it.append(r.stats.iterations)
         status[r.status.value] += 1
     out = {"median_ms": 1e3 * statistics.median(times), "p90_ms": 1e3 * pct(times, 0.9), "max_ms": 1e3 * max(times),
            "status": status, "exact_rate": status["exact"] / len(times),
-           "q_evals_mean": statistics.mean(q), "pi_evals_mean": statistics.mean(p), "iterations_median": statistics.median(it),
+           "q_evals_mean": statistics.mean(q), "pi_evals_mean": statistics.mean(p), "passes_mean": statistics.mean(n),
+           "iterations_median": statistics.median(it),
            "agent_time_share": sum(inside) / max(sum(times), 1e-12)}
     if build:
         out["roadmap_build_s"] = build

@@ -89,6 +89,7 @@ class PlanStats:
     wall_time: float = 0.0
     q_evals: int = 0  # (state, goal) pairs the critics scored
     pi_evals: int = 0  # (state, goal) pairs the policies were asked
+    passes: int = 0  # critic calls (batched passes) those pairs took; a pass answering several queries at once counts for each
     nodes: int = 0  # tree / roadmap size at the end
     iterations: int = 0
 

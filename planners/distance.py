@@ -38,6 +38,7 @@ class LearnedDistance:
     @torch.no_grad()
     def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         self.stats.q_evals += int(s.shape[0])
+        self.stats.passes += 1
         return self.agent.Q(i, s, g, a, reduce=self.reduce)
 
     @torch.no_grad()

@@ -353,4 +353,4 @@ class BufferPRM(Planner):
 def _share(stats: PlanStats, n: int) -> PlanStats:
     """One of ``n`` queries' part of a batched solve's cost (its wall time and evaluations, shared equally)."""
     return PlanStats(wall_time=stats.wall_time / n, q_evals=stats.q_evals // n, pi_evals=stats.pi_evals // n,
-                     nodes=stats.nodes, iterations=stats.iterations)
+                     passes=stats.passes, nodes=stats.nodes, iterations=stats.iterations)

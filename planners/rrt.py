@@ -67,6 +67,7 @@ class RRTQuery:
     blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
     unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
+    ahead: dict = field(default_factory=dict)  # (layer, goal, node) -> (d, a): a new node's score asked with its check (``_check``)
     dead: set[int] = field(default_factory=set)  # ``lazy``: nodes under an edge that failed its check, never picked again
 
 
@@ -251,7 +252,7 @@ class HACRRT(Planner):
         asks: dict[int, _Ask] = {}
 
         def advance(b: int, reply) -> None:  # query b's search up to its next ask (its direct passes counted to it)
-            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals)
+            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals, self.dist.stats.passes)
             clock = queries[b].clock
             if B > 1:
                 clock.start()
@@ -264,10 +265,12 @@ class HACRRT(Planner):
             st = stats[b]
             st.q_evals += self.dist.stats.q_evals - before[0]
             st.pi_evals += self.dist.stats.pi_evals - before[1]
+            st.passes += self.dist.stats.passes - before[2]
             if ask is not None:
                 asks[b] = ask
                 st.q_evals += ask.s.shape[0]
                 st.pi_evals += ask.s.shape[0]
+                st.passes += 1
 
         for b in range(B):
             advance(b, None)
@@ -289,12 +292,13 @@ class HACRRT(Planner):
                 advance(b, replies[b])
         plans = []
         for b, q in enumerate(queries):
-            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals, time.perf_counter())
+            before = (self.dist.stats.q_evals, self.dist.stats.pi_evals, self.dist.stats.passes, time.perf_counter())
             plans.append(self._result(q, stats[b]))
             stats[b].q_evals += self.dist.stats.q_evals - before[0]
             stats[b].pi_evals += self.dist.stats.pi_evals - before[1]
+            stats[b].passes += self.dist.stats.passes - before[2]
             if B > 1:
-                q.clock.spend(time.perf_counter() - before[2])
+                q.clock.spend(time.perf_counter() - before[3])
         for b, (q, p) in enumerate(zip(queries, plans)):
             p.stats.wall_time = time.perf_counter() - t0 if B == 1 else q.clock.elapsed
             self.last_query = q
@@ -442,16 +446,16 @@ class HACRRT(Planner):
                 break  # the node layer's goal is in the tree already: the steps left would add nothing
             size = len(q.tree)
             if not (i == m and self.connect and (yield from self._connect(q, j, s, g_star))):
-                yield from self._attempt(q, i, j, s, g_star)
+                yield from self._attempt(q, i, j, s, g_star, g)
             grown = len(q.tree) - size
             added += grown
             if pursue and self.block and not grown:
                 blocked.add(j)
         return added
 
-    def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor):
-        """Layer i's proposal from node j toward ``g_star`` (Algorithm 4), its collision check by
-        layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
+    def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor, g: torch.Tensor):
+        """Layer i's proposal from node j toward ``g_star`` (Algorithm 4; ``g``: the goal of this expansion),
+        its collision check by layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
         sp = self.context.spaces
         v, frac, gap = self._propose(i, s, g_star, (yield from self._scores(q, i, g_star)).a[j])  # pi from the nearest-node pass
         if self.lazy and i == self.node_layer:  # no check now: the node joins, its edge checked if a found path uses it
@@ -469,7 +473,7 @@ class HACRRT(Planner):
                 here = sp.f_state_to_subgoal(s)
                 v, frac = here + (v - here) * 0.5, frac * 0.5
             thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
-            d = float((yield _Ask(i - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0])
+            d, ahead = yield from self._check(q, i, j, s, v, g)
             if d >= thr:  # the collision check
                 if i == self.node_layer:
                     q.rejected.append(sp.f_subgoal_to_goal(v))
@@ -479,8 +483,26 @@ class HACRRT(Planner):
             elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
                 size = len(q.tree)
                 self._add(q, sp.f_subgoal_to_goal(v), j, d)
+                if ahead is not None and len(q.tree) > size:
+                    q.ahead = {(*ahead[0], size): ahead[1]}  # (only the newest node's: older ones were scored since)
                 yield from self._added(q, size)
             return
+
+    def _check(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, v: torch.Tensor, g: torch.Tensor):
+        """The collision check of layer i's subgoal v from node j (state s): ``-Q_{i-1}(s, v)``, in the ask
+        that also brings what comes next. Above the node layer, the check is the first pass of layer i-1's
+        expansion toward v: every node scored toward v at once. At the node layer m, with ``connect``, the
+        ask also scores the would-be node toward this expansion's goal ``g`` by layer m-1: what the next
+        step's connect check (and tie-break) asks of a new node. Returns ``(d, ahead)``, ahead
+        ``((layer, goal), (d, a))`` for the new node's score, or None (a generator of ``_Ask``)."""
+        m, sp = self.node_layer, self.context.spaces
+        if i > m:
+            return float((yield from self._scores(q, i - 1, v)).d[j]), None
+        if not self.connect:
+            return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None
+        g0 = sp.f_goal_to_subgoal(g) if self.context.agent.goal_in_g(m) else g
+        d, a = yield _Ask(m - 1, torch.stack([s, sp.f_goal_to_state(sp.f_subgoal_to_goal(v))]), torch.stack([v, g0]))
+        return float(d[0]), ((m - 1, tuple(g0.tolist())), (d[1], a[1]))
 
     def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor):
         """``connect`` (ours; the seed's code adds a target the layer below deems close): the node
@@ -517,8 +539,17 @@ class HACRRT(Planner):
         n = len(q.tree)
         if sc is None or len(sc.d) < n:
             have = 0 if sc is None else len(sc.d)
-            states = q.tree.states[have:n]
-            d, a = yield _Ask(i, states, g.expand(states.shape[0], -1))
+            ahead = {c: q.ahead[(*key, c)] for c in range(have, n) if (*key, c) in q.ahead}  # asked with their checks
+            if not ahead:
+                states = q.tree.states[have:n]
+                d, a = yield _Ask(i, states, g.expand(states.shape[0], -1))
+            else:
+                todo = [c for c in range(have, n) if c not in ahead]
+                if todo:
+                    d, a = yield _Ask(i, q.tree.states[todo], g.expand(len(todo), -1))
+                    ahead.update(zip(todo, zip(d, a)))
+                d = torch.stack([ahead[c][0] for c in range(have, n)])
+                a = torch.stack([ahead[c][1] for c in range(have, n)])
             sc = _Scores(d, a) if sc is None else _Scores(torch.cat([sc.d, d]), torch.cat([sc.a, a]))
         q.scores[key] = sc  # most recently used last
         if len(q.scores) > _CACHED_GOALS:

@@ -14,7 +14,7 @@ from envs.point_maze import PointMazeEnv
 from hac.oracle import OracleAgent
 from planners.base import Budget, PlanningContext, Status
 from planners.distance import LearnedDistance
-from planners.rrt import HACRRT
+from planners.rrt import HACRRT, _Ask
 from planners.rrt_connect import HACRRTConnect
 from tests.helpers import make_agent, plane_agent
 from tests.mazes import HELD_OUT
@@ -87,9 +87,9 @@ def test_a_blocked_node_is_not_tried_again_for_the_same_goal(block):
     q = _two_nodes(rrt, goal, (2.5, 3.5))
     tried, attempt = [], rrt._attempt
 
-    def spy(q, i, j, s, g):
+    def spy(q, i, j, s, g_star, g):
         tried.append(j)
-        return (yield from attempt(q, i, j, s, g))
+        return (yield from attempt(q, i, j, s, g_star, g))
 
     rrt._attempt = spy
     added = rrt.answer(rrt._expand(q, 1, goal))
@@ -263,3 +263,64 @@ def test_lazy_refuses_the_options_that_need_the_check_at_once():
         HACRRT(lazy=True, rewire=True)
     with pytest.raises(ValueError, match="planner.interp_retries=0"):
         HACRRT(lazy=True, interp_retries=2)
+
+
+class _CheckAlone(HACRRT):
+    """HAC-RRT whose collision check asks for nothing more (the check of each layer before scores were asked with it)."""
+
+    def _check(self, q, i, j, s, v, g):
+        return float((yield _Ask(i - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None
+
+
+@pytest.mark.parametrize("maze", ["spiral", "u_detour"])
+def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_plan(maze):
+    """The node layer's check also scores the would-be node toward the layer's goal (what the next step's
+    connect check asks of it), and a check above the node layer is the first pass of the expansion below
+    it: every cached score after a solve equals a fresh pass over the tree, the plans are those of a
+    check that asks for nothing more, and they take fewer passes."""
+    env, agent, (starts, goals) = _world(maze)
+    cfg = OmegaConf.to_container(_planner_cfg("rrt").planner)
+    kw = {k: v for k, v in cfg.items() if k not in ("name", "replan", "label")}
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    ahead, alone = HACRRT(**kw).setup(ctx), _CheckAlone(**kw).setup(ctx)
+    dist = LearnedDistance(agent)
+    passes = [0, 0]
+    for s, g in zip(starts, goals):
+        plans = [p.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
+                 for p in (ahead, alone)]
+        assert plans[0].status is plans[1].status is Status.EXACT
+        assert torch.equal(plans[0].waypoints, plans[1].waypoints) and plans[0].cost == plans[1].cost
+        passes = [n + p.stats.passes for n, p in zip(passes, plans)]
+        q = ahead.last_query
+        for (i, key), sc in q.scores.items():
+            n = len(sc.d)
+            d, a = dist.with_actions(i, q.tree.states[:n], torch.tensor(key).expand(n, -1))
+            assert torch.equal(sc.d, d) and torch.equal(sc.a, a), (i, key)
+    assert passes[0] < 0.85 * passes[1], passes
+
+
+def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
+    """``_scores`` on a cache three nodes behind, the newest node's row asked ahead (with its check): one
+    ask for the other two rows, in tree order, and the table that of a fresh pass."""
+    env, agent, _ = _world("spiral")
+    rrt = HACRRT().setup(PlanningContext(agent))
+    dist = LearnedDistance(agent)
+    g = torch.tensor([4.5, 4.5])
+    q = rrt.new_query(torch.tensor([1.5, 1.5]), g, Budget(max_time=None, max_iterations=10), torch.Generator())
+    for p in env.sample_free(4, torch.Generator().manual_seed(3)):
+        rrt._add(q, p, 0, 1.0)
+    rrt.answer(rrt._scores(q, 1, g))  # nodes 0..4 scored
+    for p in env.sample_free(3, torch.Generator().manual_seed(4)):
+        rrt._add(q, p, 0, 1.0)
+    d7, a7 = dist.with_actions(1, q.tree.states[7:8], g[None])
+    q.ahead = {(1, tuple(g.tolist()), 7): (d7[0], a7[0])}
+    steps, asked = rrt._scores(q, 1, g), []
+    ask = next(steps)
+    asked.append(ask.s)
+    try:
+        steps.send(dist.with_actions(ask.i, ask.s, ask.g))
+    except StopIteration as stop:
+        sc = stop.value
+    assert len(asked) == 1 and torch.equal(asked[0], q.tree.states[5:7])
+    d, a = dist.with_actions(1, q.tree.states, g.expand(len(q.tree), -1))
+    assert torch.equal(sc.d, d) and torch.equal(sc.a, a)
