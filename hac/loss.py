@@ -24,7 +24,8 @@ class LossConfig(NamedTuple):
     # "ddpg": mean over the critic ensemble; "td3": min, with target smoothing; "sac": a Gaussian
     # actor, min over the ensemble, the entropy bonus alpha * H(pi) with alpha learned
     algo: str = "ddpg"
-    target_noise: float = 0.2  # TD3: std of target-policy noise, as a fraction of the action half-range
+    target_noise: float = 0.2  # TD3: std of target-policy noise, as a fraction of the action's own half-range (a relative
+                               # subgoal layer's: its reach, not the box's: on the ant reacher the box's 8 m against a 2.4 m reach)
     target_noise_clip: float = 0.5
     actor_reg: float = 0.0  # weight of the squared pre-tanh activation (keeps the actor off its bounds)
     # "q": maximise Q (the original). "logit": minimise the critic's pre-sigmoid logit z (Q = -H sigmoid(z)),
@@ -107,10 +108,10 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
             a2, logp2, _ = target_actor.sample(s2, g, _need(noise, "target", "sac"))
         else:
             a2 = target_actor(s2, g)
-        if cfg.algo == "td3":
-            half = target_actor.a_h
-            eps = (_need(noise, "target", "td3") * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip) * half
-            a2 = torch.maximum(torch.minimum(a2 + eps, target_actor.a_c + half), target_actor.a_c - half)
+        if cfg.algo == "td3":  # target smoothing in the actor's own range at s2 (a relative subgoal layer's: its reach)
+            lo, hi = target_actor.bounds(s2)
+            eps = (_need(noise, "target", "td3") * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            a2 = torch.maximum(torch.minimum(a2 + eps * target_actor.spread, hi), lo)
         bonus = 0.0 if logp2 is None else -_log_alpha(log_alpha, logp2).exp() * logp2  # (B,): the soft value's entropy term
         if dist:
             p2 = target_critic.log_probs(s2, g, a2).exp()  # (n, B, H + 1)

@@ -177,6 +177,22 @@ class Actor(nn.Module):
         v = base + self.reach * torch.tanh(pre)
         return torch.maximum(torch.minimum(v, self.a_c + self.a_h), self.a_c - self.a_h)
 
+    def bounds(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actions the actor can give at ``s``, per dimension ``(low, high)``: the box, or (with ``reach``)
+        ``f_{S->V}(s) +- reach`` within it."""
+        lo, hi = self.a_c - self.a_h, self.a_c + self.a_h
+        if self.reach is None:
+            return lo.expand(*s.shape[:-1], -1), hi.expand(*s.shape[:-1], -1)
+        base = torch.where(self.relative_action, self.f_state_to_action(s), self.a_c)
+        return torch.maximum(base - self.reach, lo), torch.minimum(base + self.reach, hi)
+
+    @property
+    def spread(self) -> torch.Tensor:
+        """The action's own half range per dimension: the box's, or (a relative subgoal layer) its reach, at most the box's."""
+        if self.reach is None:
+            return self.a_h
+        return torch.where(self.relative_action, torch.minimum(self.reach, self.a_h), self.a_h)
+
     def forward(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         return self.squash(s, self.pre_tanh(s, g))
 

@@ -94,3 +94,48 @@ def test_relative_inputs_feed_the_goal_offset_per_layer_reach(conf_dir):
     v2[:, :2] += torch.tensor([[-4.0, 3.0], [-5.0, -5.0]])
     torch.testing.assert_close(_inputs(l0.actor, shifted, v2)[-1], rel)
     assert not can_stack(list(agent.layers))
+
+
+def test_td3_smooths_the_target_action_within_a_subgoal_layers_reach(conf_dir):
+    """TD3's target noise is a fraction of the action's own half range, and the noisy action stays where the
+    actor could put it: a relative subgoal layer's ``f_{S->V}(s') +- reach`` within the box (ant reacher's
+    layer 1: x, y reach 2.4 m in an 8 m box), layer 0's joint box."""
+    from hydra import compose, initialize_config_dir
+
+    from envs.ant_maze import AntMazeEnv
+    from hac.factory import make_agent as agent_from_config
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant_reacher", "layers=3", "agent=td3", "agent.n_critics=2"])
+    sp = AntMazeEnv("open", num_envs=1, max_steps=500, pairs="uniform", seed=0).spaces
+    agent = agent_from_config(cfg, sp, 0)
+    loss_cfg = LossConfig(algo="td3", target_noise=0.2, target_noise_clip=0.5)
+    n = 64
+    s2 = sp.f_goal_to_state(torch.rand(n, 2) * 12 - 6)
+    for i, layer in enumerate(agent.layers[:2]):
+        a = layer.actor
+        seen = []
+
+        class Spy(torch.nn.Module):  # the target critic: records the smoothed action it is given
+            def forward(self, s, g, act):
+                seen.append(act)
+                return torch.zeros(2, s.shape[0])
+
+        dim = a.action_box.dim
+        batch = TensorDict({keys.T_STATE: s2, keys.T_GOAL: torch.zeros(n, a.goal_box.dim), keys.T_ACTION: torch.zeros(n, dim),
+                            keys.T_REWARD: -torch.ones(n), keys.T_NEXT_STATE: s2, keys.T_DONE: torch.zeros(n, dtype=torch.bool)},
+                           batch_size=[n])
+        for sign in (1.0, -1.0):
+            seen.clear()
+            critic_loss(layer.critic, Spy(), a, batch, loss_cfg, layer.H, noise={"target": torch.full((n, dim), sign)})
+            with torch.no_grad():
+                lo, hi = a.bounds(s2)
+                want = torch.maximum(torch.minimum(a(s2, batch[keys.T_GOAL]) + sign * 0.2 * a.spread, hi), lo)
+            torch.testing.assert_close(seen[0], want)
+            assert bool(((seen[0] >= lo - 1e-5) & (seen[0] <= hi + 1e-5)).all())
+        if i == 1:
+            assert a.spread[:2].tolist() == pytest.approx([2.4, 2.4]) and a.a_h[:2].tolist() == pytest.approx([8.0, 8.0])
+            base = sp.f_state_to_subgoal(s2)
+            torch.testing.assert_close(lo[:, :2], torch.maximum(base[:, :2] - 2.4, a.a_c[:2] - 8.0))
+        else:
+            assert torch.equal(a.spread, a.a_h)
