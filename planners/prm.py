@@ -52,8 +52,9 @@ class BufferPRM(Planner):
 
     def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
                  pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128,
-                 prune_by_reach: bool = False):
+                 prune_by_reach: bool = False, sparsify_edges: bool = False):
         super().__init__()
+        self.sparsify_edges = sparsify_edges
         self.prune_by_reach = prune_by_reach
         if sparsify is not None and not 1.0 <= sparsify < max_dist:
             raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}: "
@@ -203,8 +204,10 @@ class BufferPRM(Planner):
             mutual = (cc <= tau) & (cc.T <= tau)
             new: list[int] = []
             for x in range(r1 - r0):  # greedy within the chunk, in draw order
-                if not bool(covered[x]) and not (new and bool(mutual[x, new].any())):
-                    new.append(x)
+                if bool(covered[x]) or (new and bool(mutual[x, new].any())):
+                    if not self.sparsify_edges or self._interchangeable(x, new, out, inn, cc, rm["D"]):
+                        continue
+                new.append(x)
             sel = torch.tensor(new, dtype=torch.long, device=kept.device)
             m = len(kept)
             D = torch.empty(m + len(new), m + len(new), device=rm["D"].device)
@@ -216,6 +219,27 @@ class BufferPRM(Planner):
         if "states" not in rm:
             rm["states"], rm["nodes"] = rm["cand_states"][rm["kept"]], rm["cand_nodes"][rm["kept"]]
         return True
+
+    def _interchangeable(self, x: int, new: list[int], out, inn, cc, D) -> bool:
+        """``sparsify_edges``: chunk candidate ``x`` has a node within ``sparsify`` both ways (a kept node, or
+        one of its chunk's ``new``) that also has every edge ``x`` has, to and from the kept and new nodes:
+        leaving ``x`` out loses no edge, and so no path (the distances of ``_build_sparse``: ``out`` candidate
+        -> kept, ``inn`` kept -> candidate, ``cc`` within the chunk, ``D`` among the kept)."""
+        M, tau, m = self.max_dist, self.sparsify, D.shape[0]
+        nw = torch.tensor(new, dtype=torch.long, device=D.device)
+        x_to, to_x = torch.cat([out[x], cc[x, nw]]), torch.cat([inn[:, x], cc[nw, x]])  # x -> node, node -> x
+        cover = torch.nonzero((x_to <= tau) & (to_x <= tau)).reshape(-1)
+        for c in cover[torch.argsort(torch.maximum(x_to, to_x)[cover])].tolist():  # the nearest first
+            if c < m:  # a kept node's edges to / from the kept nodes and the chunk's new ones
+                c_to, to_c = torch.cat([D[c], inn[c, nw]]), torch.cat([D[:, c], out[nw, c]])
+            else:
+                y = new[c - m]
+                c_to, to_c = torch.cat([out[y], cc[y, nw]]), torch.cat([inn[:, y], cc[nw, y]])
+            c_to, to_c = c_to < M, to_c < M
+            c_to[c] = to_c[c] = True  # (x's edges to and from c itself)
+            if bool(((x_to >= M) | c_to).all()) and bool(((to_x >= M) | to_c).all()):
+                return True
+        return False
 
     def planner_data(self) -> PlannerData:
         if self._roadmap is None or self._roadmap["graph"] is None:

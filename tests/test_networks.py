@@ -112,15 +112,15 @@ def test_td3_smooths_the_target_action_within_a_subgoal_layers_reach(conf_dir):
     loss_cfg = LossConfig(algo="td3", target_noise=0.2, target_noise_clip=0.5)
     n = 64
     s2 = sp.f_goal_to_state(torch.rand(n, 2) * 12 - 6)
+    seen = []
+
+    class Spy(torch.nn.Module):  # the target critic: records the smoothed action it is given
+        def forward(self, s, g, act):
+            seen.append(act)
+            return torch.zeros(2, s.shape[0])
+
     for i, layer in enumerate(agent.layers[:2]):
         a = layer.actor
-        seen = []
-
-        class Spy(torch.nn.Module):  # the target critic: records the smoothed action it is given
-            def forward(self, s, g, act):
-                seen.append(act)
-                return torch.zeros(2, s.shape[0])
-
         dim = a.action_box.dim
         batch = TensorDict({keys.T_STATE: s2, keys.T_GOAL: torch.zeros(n, a.goal_box.dim), keys.T_ACTION: torch.zeros(n, dim),
                             keys.T_REWARD: -torch.ones(n), keys.T_NEXT_STATE: s2, keys.T_DONE: torch.zeros(n, dtype=torch.bool)},
