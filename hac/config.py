@@ -161,6 +161,7 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     x = a.exploration
     _require(_is_number(x.lambda_test) and 0 <= x.lambda_test <= 1,
              f"agent.exploration.lambda_test is a probability: give a value in [0, 1], got {x.lambda_test!r}")
+    _require(isinstance(x.get("in_reach", False), bool), f"agent.exploration.in_reach must be true or false, got {x.get('in_reach')!r}")
     checks = (("random_prob", 0, 1, "is a probability: give a value in [0, 1]"), ("noise", 0, float("inf"), "must be >= 0"))
     for name, lo, hi, what in checks:
         v = x[name]

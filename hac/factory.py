@@ -54,7 +54,8 @@ def agent_spec(cfg: DictConfig) -> AgentSpec:
         lr_alpha=a.get("lr_alpha"), alpha_init=float(a.get("alpha_init", 0.1)),
         target_tau=a.target_tau, policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size,
         relative_subgoals=bool(a.relative_subgoals), relative_inputs=bool(a.get("relative_inputs", False)),
-        fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(_per_layer(x.random_prob), _per_layer(x.noise), x.lambda_test),
+        fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(_per_layer(x.random_prob), _per_layer(x.noise), x.lambda_test,
+                                                                     bool(x.get("in_reach", False))),
         device=str(cfg.device))
 
 

@@ -27,11 +27,15 @@ class Exploration(NamedTuple):
     """Per-layer exploration while training (Levy et al.): a uniform random action with
     probability ``random_prob``, else the policy plus Gaussian noise of ``noise`` x half-range (a
     SAC layer's Gaussian actor instead samples its own action; ``noise`` is unused there).
-    ``random_prob`` and ``noise`` are one value for every layer or a tuple, one per layer (layer 0 first)."""
+    ``random_prob`` and ``noise`` are one value for every layer or a tuple, one per layer (layer 0 first).
+    ``in_reach``: a relative subgoal layer explores in its own range, ``f_{S->V}(s) +- reach`` within the box
+    (``Actor.bounds``): its random subgoals uniform there and its noise a fraction of the reach, where
+    otherwise they span the whole box (the ant reacher's layer 1: 2.4 m of reach in an 8 m half box)."""
 
     random_prob: float | tuple[float, ...] = 0.2
     noise: float | tuple[float, ...] = 0.1
     lambda_test: float = 0.3  # probability that a layer > 0 tests its subgoal
+    in_reach: bool = False
 
     def of(self, i: int) -> tuple[float, float]:
         """Layer i's ``(random_prob, noise)``."""
@@ -84,8 +88,16 @@ class HierarchicalPolicy(TensorDictModuleBase):
         if getattr(getattr(layer, "actor", None), "gaussian", False):  # a SAC layer (scripted ones have none)
             noisy = layer.actor.sample(s, g, eps)[0]
         else:
-            noisy = torch.maximum(torch.minimum(greedy + eps * noise * box.half_range, box.high), box.low)
-        uniform = box.low + self._rand(greedy.shape, s.device) * (box.high - box.low)
+            noisy = None
+        actor = getattr(layer, "actor", None)
+        if ex.in_reach and hasattr(actor, "bounds"):  # the actor's own range (scripted layers have none: their box)
+            low, high = actor.bounds(s)
+            spread = actor.spread
+        else:
+            low, high, spread = box.low, box.high, box.half_range
+        if noisy is None:
+            noisy = torch.maximum(torch.minimum(greedy + eps * noise * spread, high), low)
+        uniform = low + self._rand(greedy.shape, s.device) * (high - low)
         use_random = (self._rand((B,), s.device) < random_prob).unsqueeze(-1)
         action = torch.where(inherited_test.unsqueeze(-1), greedy, torch.where(use_random, uniform, noisy))
         if i == 0:

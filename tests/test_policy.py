@@ -93,3 +93,41 @@ def test_exploration_can_differ_per_layer():
             greedy = agent.layers[i].actor(ro[keys.OBS], ro[keys.layer_key("goal", i)])
             same = torch.isclose(acts[i][new[i]], greedy[new[i]]).all(-1)
             assert bool(same.all()) if i == greedy_layer else float(same.float().mean()) < 0.5, (probs, i)
+
+
+def test_in_reach_explores_a_relative_subgoal_layer_within_its_own_range(conf_dir):
+    """``exploration.in_reach``: the ant reacher's layer 1 (x, y reach 2.4 m in an 8 m half box) draws its random
+    subgoals uniformly over ``f_{S->V}(s) +- reach`` within the box and its noise in the same range; without it,
+    over the whole box. Layer 0 (no reach) explores its joint box either way."""
+    from hydra import compose, initialize_config_dir
+
+    from envs.ant_maze import AntMazeEnv
+    from hac.factory import make_agent as agent_from_config
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant_reacher", "layers=3", "agent.exploration.in_reach=true"])
+    sp = AntMazeEnv("open", num_envs=1, max_steps=500, pairs="uniform", seed=0).spaces
+    agent = agent_from_config(cfg, sp, 0)
+    B = 4000
+    s = sp.f_goal_to_state(torch.rand(B, 2) * 12 - 6)
+    g = sp.f_state_to_subgoal(sp.f_goal_to_state(torch.rand(B, 2) * 12 - 6))
+    off = torch.zeros(B, dtype=torch.bool)
+    lo, hi = agent.layers[1].actor.bounds(s)
+    box = agent.layers[1].action_box
+    for in_reach in (True, False):
+        policy = HierarchicalPolicy(agent, Exploration(1.0, 0.0, 0.0, in_reach), explore=True, generator=torch.Generator().manual_seed(0))
+        a, _ = policy._choose(1, s, g, off)
+        u = (a - lo) / (hi - lo)  # where in its own range each random subgoal fell
+        if in_reach:
+            assert bool(((a >= lo - 1e-5) & (a <= hi + 1e-5)).all())
+            assert abs(float(u[:, :2].mean()) - 0.5) < 0.03 and float(u[:, :2].std()) > 0.25  # uniform in the range
+        else:
+            assert float(((a < lo - 1e-3) | (a > hi + 1e-3))[:, :2].float().mean()) > 0.5  # mostly beyond the reach
+            assert bool(((a >= box.low) & (a <= box.high)).all())
+        a0, _ = policy._choose(0, s, g, off)
+        box0 = agent.layers[0].action_box
+        assert bool(((a0 >= box0.low) & (a0 <= box0.high)).all()) and float(a0.std(0).min()) > 0.5  # the whole joint box
+    policy = HierarchicalPolicy(agent, Exploration(0.0, 5.0, 0.0, True), explore=True, generator=torch.Generator().manual_seed(1))
+    a, _ = policy._choose(1, s, g, off)  # large noise: clipped to the range, not to the box
+    assert bool(((a >= lo - 1e-5) & (a <= hi + 1e-5)).all())
+    assert float(((a - lo).abs() < 1e-5).float().mean()) > 0.2  # many pressed against the range's edge

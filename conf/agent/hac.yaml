@@ -23,6 +23,7 @@ exploration:
   random_prob: 0.2   # uniform random action (a number, or a list of one per layer, layer 0 first)
   noise: 0.1         # Gaussian noise, fraction of each dimension's half-range (a number or a list per layer)
   lambda_test: 0.3   # subgoal-testing probability
+  in_reach: false    # a relative subgoal layer's random subgoals and noise within its own reach, not the whole box (ours)
 hindsight_goals:
   strategy: final_future   # future | final | final_future
   n_goals: 3
