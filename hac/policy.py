@@ -85,17 +85,14 @@ class HierarchicalPolicy(TensorDictModuleBase):
         box, ex, B = layer.action_box, self.exploration, s.shape[0]
         random_prob, noise = ex.of(i)
         eps = torch.randn(greedy.shape, generator=self.generator, device=s.device)
-        if getattr(getattr(layer, "actor", None), "gaussian", False):  # a SAC layer (scripted ones have none)
-            noisy = layer.actor.sample(s, g, eps)[0]
-        else:
-            noisy = None
-        actor = getattr(layer, "actor", None)
-        if ex.in_reach and hasattr(actor, "bounds"):  # the actor's own range (scripted layers have none: their box)
-            low, high = actor.bounds(s)
-            spread = actor.spread
+        actor = getattr(layer, "actor", None)  # (scripted layers have none)
+        if ex.in_reach and hasattr(actor, "bounds"):  # the actor's own range; otherwise, and for scripted layers, the box
+            (low, high), spread = actor.bounds(s), actor.spread
         else:
             low, high, spread = box.low, box.high, box.half_range
-        if noisy is None:
+        if getattr(actor, "gaussian", False):  # a SAC layer samples its own Gaussian
+            noisy = actor.sample(s, g, eps)[0]
+        else:
             noisy = torch.maximum(torch.minimum(greedy + eps * noise * spread, high), low)
         uniform = low + self._rand(greedy.shape, s.device) * (high - low)
         use_random = (self._rand((B,), s.device) < random_prob).unsqueeze(-1)

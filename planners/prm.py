@@ -54,6 +54,8 @@ class BufferPRM(Planner):
                  pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128,
                  prune_by_reach: bool = False, sparsify_edges: bool = False):
         super().__init__()
+        if sparsify_edges and sparsify is None:
+            raise ValueError("sparsify_edges keeps edges while sparsifying: set planner.sparsify (e.g. 1.1) too, or sparsify_edges=false")
         self.sparsify_edges = sparsify_edges
         self.prune_by_reach = prune_by_reach
         if sparsify is not None and not 1.0 <= sparsify < max_dist:
@@ -222,20 +224,22 @@ class BufferPRM(Planner):
 
     def _interchangeable(self, x: int, new: list[int], out, inn, cc, D) -> bool:
         """``sparsify_edges``: chunk candidate ``x`` has a node within ``sparsify`` both ways (a kept node, or
-        one of its chunk's ``new``) that also has every edge ``x`` has, to and from the kept and new nodes:
-        leaving ``x`` out loses no edge, and so no path (the distances of ``_build_sparse``: ``out`` candidate
-        -> kept, ``inn`` kept -> candidate, ``cc`` within the chunk, ``D`` among the kept)."""
+        one of its chunk's ``new``) that also has every edge ``x`` has, to and from the nodes so far (kept and
+        new): leaving ``x`` out loses no edge among them (later nodes' edges to ``x`` are not compared: the
+        roadmap's connection is measured, not guaranteed). The distances are ``_build_sparse``'s: ``out``
+        candidate -> kept, ``inn`` kept -> candidate, ``cc`` within the chunk, ``D`` among the kept."""
         M, tau, m = self.max_dist, self.sparsify, D.shape[0]
         nw = torch.tensor(new, dtype=torch.long, device=D.device)
+
+        def edges(c: int) -> tuple[torch.Tensor, torch.Tensor]:  # node c's distances to / from the nodes so far
+            if c < m:  # a kept node
+                return torch.cat([D[c], inn[c, nw]]), torch.cat([D[:, c], out[nw, c]])
+            y = new[c - m]  # one of the chunk's new nodes
+            return torch.cat([out[y], cc[y, nw]]), torch.cat([inn[:, y], cc[nw, y]])
+
         x_to, to_x = torch.cat([out[x], cc[x, nw]]), torch.cat([inn[:, x], cc[nw, x]])  # x -> node, node -> x
-        cover = torch.nonzero((x_to <= tau) & (to_x <= tau)).reshape(-1)
-        for c in cover[torch.argsort(torch.maximum(x_to, to_x)[cover])].tolist():  # the nearest first
-            if c < m:  # a kept node's edges to / from the kept nodes and the chunk's new ones
-                c_to, to_c = torch.cat([D[c], inn[c, nw]]), torch.cat([D[:, c], out[nw, c]])
-            else:
-                y = new[c - m]
-                c_to, to_c = torch.cat([out[y], cc[y, nw]]), torch.cat([inn[:, y], cc[nw, y]])
-            c_to, to_c = c_to < M, to_c < M
+        for c in torch.nonzero((x_to <= tau) & (to_x <= tau)).reshape(-1).tolist():
+            c_to, to_c = (e < M for e in edges(c))
             c_to[c] = to_c[c] = True  # (x's edges to and from c itself)
             if bool(((x_to >= M) | c_to).all()) and bool(((to_x >= M) | to_c).all()):
                 return True
@@ -375,6 +379,7 @@ class BufferPRM(Planner):
 
 
 def _share(stats: PlanStats, n: int) -> PlanStats:
-    """One of ``n`` queries' part of a batched solve's cost (its wall time and evaluations, shared equally)."""
+    """One of ``n`` queries' part of a batched solve's cost: its wall time and evaluations shared equally, the
+    passes (each served every query) and the roadmap's size as they are."""
     return PlanStats(wall_time=stats.wall_time / n, q_evals=stats.q_evals // n, pi_evals=stats.pi_evals // n,
                      passes=stats.passes, nodes=stats.nodes, iterations=stats.iterations)

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import torch
 
@@ -67,7 +68,7 @@ class RRTQuery:
     blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
     unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
-    ahead: dict = field(default_factory=dict)  # (layer, goal, node) -> (d, a): a new node's score asked with its check (``_check``)
+    ahead: _Ahead | None = None  # the newest node's score asked with its check (``_check``), until ``_scores`` takes it
     dead: set[int] = field(default_factory=set)  # ``lazy``: nodes under an edge that failed its check, never picked again
 
 
@@ -83,6 +84,16 @@ class _Ask:
 
 
 _CACHED_GOALS = 32  # (layer, goal) score tables kept per query, least recently used dropped
+
+
+class _Ahead(NamedTuple):
+    """A score asked before it is needed: layer ``key[0]``'s distance ``d`` and action ``a`` from tree node
+    ``node`` to the goal ``key[1]`` (a tuple), as ``_scores`` would ask them."""
+
+    key: tuple
+    node: int
+    d: torch.Tensor
+    a: torch.Tensor
 
 
 @dataclass
@@ -484,7 +495,7 @@ class HACRRT(Planner):
                 size = len(q.tree)
                 self._add(q, sp.f_subgoal_to_goal(v), j, d)
                 if ahead is not None and len(q.tree) > size:
-                    q.ahead = {(*ahead[0], size): ahead[1]}  # (only the newest node's: older ones were scored since)
+                    q.ahead = ahead._replace(node=size)
                 yield from self._added(q, size)
             return
 
@@ -493,8 +504,8 @@ class HACRRT(Planner):
         that also brings what comes next. Above the node layer, the check is the first pass of layer i-1's
         expansion toward v: every node scored toward v at once. At the node layer m, with ``connect``, the
         ask also scores the would-be node toward this expansion's goal ``g`` by layer m-1: what the next
-        step's connect check (and tie-break) asks of a new node. Returns ``(d, ahead)``, ahead
-        ``((layer, goal), (d, a))`` for the new node's score, or None (a generator of ``_Ask``)."""
+        step's connect check (and tie-break) asks of a new node. Returns ``(d, ahead)``, ahead the new
+        node's ``_Ahead`` (its index still to be set) or None (a generator of ``_Ask``)."""
         m, sp = self.node_layer, self.context.spaces
         if i > m:
             return float((yield from self._scores(q, i - 1, v)).d[j]), None
@@ -502,7 +513,7 @@ class HACRRT(Planner):
             return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None
         g0 = sp.f_goal_to_subgoal(g) if self.context.agent.goal_in_g(m) else g
         d, a = yield _Ask(m - 1, torch.stack([s, sp.f_goal_to_state(sp.f_subgoal_to_goal(v))]), torch.stack([v, g0]))
-        return float(d[0]), ((m - 1, tuple(g0.tolist())), (d[1], a[1]))
+        return float(d[0]), _Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1])
 
     def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor):
         """``connect`` (ours; the seed's code adds a target the layer below deems close): the node
@@ -539,17 +550,19 @@ class HACRRT(Planner):
         n = len(q.tree)
         if sc is None or len(sc.d) < n:
             have = 0 if sc is None else len(sc.d)
-            ahead = {c: q.ahead[(*key, c)] for c in range(have, n) if (*key, c) in q.ahead}  # asked with their checks
-            if not ahead:
+            pre = q.ahead if q.ahead is not None and q.ahead.key == key and have <= q.ahead.node < n else None
+            if pre is None:
                 states = q.tree.states[have:n]
                 d, a = yield _Ask(i, states, g.expand(states.shape[0], -1))
-            else:
-                todo = [c for c in range(have, n) if c not in ahead]
-                if todo:
-                    d, a = yield _Ask(i, q.tree.states[todo], g.expand(len(todo), -1))
-                    ahead.update(zip(todo, zip(d, a)))
-                d = torch.stack([ahead[c][0] for c in range(have, n)])
-                a = torch.stack([ahead[c][1] for c in range(have, n)])
+            else:  # one row asked already, with its node's check: the others in one ask, then all in tree order
+                rows = [c for c in range(have, n) if c != pre.node]
+                d = torch.empty(n - have, device=pre.d.device, dtype=pre.d.dtype)
+                a = torch.empty(n - have, *pre.a.shape, device=pre.a.device, dtype=pre.a.dtype)
+                if rows:
+                    d_rows, a_rows = yield _Ask(i, q.tree.states[rows], g.expand(len(rows), -1))
+                    idx = torch.tensor(rows, device=d.device) - have
+                    d[idx], a[idx] = d_rows, a_rows
+                d[pre.node - have], a[pre.node - have] = pre.d, pre.a
             sc = _Scores(d, a) if sc is None else _Scores(torch.cat([sc.d, d]), torch.cat([sc.a, a]))
         q.scores[key] = sc  # most recently used last
         if len(q.scores) > _CACHED_GOALS:

@@ -97,9 +97,11 @@ def test_relative_inputs_feed_the_goal_offset_per_layer_reach(conf_dir):
 
 
 def test_td3_smooths_the_target_action_within_a_subgoal_layers_reach(conf_dir):
-    """TD3's target noise is a fraction of the action's own half range, and the noisy action stays where the
-    actor could put it: a relative subgoal layer's ``f_{S->V}(s') +- reach`` within the box (ant reacher's
-    layer 1: x, y reach 2.4 m in an 8 m box), layer 0's joint box."""
+    """TD3's target noise is a fraction of the action's own half range (clipped), and the noisy action stays
+    where the actor could put it: a relative subgoal layer's ``f_{S->V}(s') +- reach`` within the box (ant
+    reacher's layer 1: x, y reach 2.4 m in an 8 m box), layer 0's joint box. Small draws move the action by
+    0.2 of the range; large ones are clipped to 0.5 of it, and an actor pushed to its range's edge is
+    clamped there."""
     from hydra import compose, initialize_config_dir
 
     from envs.ant_maze import AntMazeEnv
@@ -111,7 +113,7 @@ def test_td3_smooths_the_target_action_within_a_subgoal_layers_reach(conf_dir):
     agent = agent_from_config(cfg, sp, 0)
     loss_cfg = LossConfig(algo="td3", target_noise=0.2, target_noise_clip=0.5)
     n = 64
-    s2 = sp.f_goal_to_state(torch.rand(n, 2) * 12 - 6)
+    s2 = sp.f_goal_to_state(torch.rand(n, 2) * 14 - 7)  # some within 2.4 m of the box's edge
     seen = []
 
     class Spy(torch.nn.Module):  # the target critic: records the smoothed action it is given
@@ -125,17 +127,25 @@ def test_td3_smooths_the_target_action_within_a_subgoal_layers_reach(conf_dir):
         batch = TensorDict({keys.T_STATE: s2, keys.T_GOAL: torch.zeros(n, a.goal_box.dim), keys.T_ACTION: torch.zeros(n, dim),
                             keys.T_REWARD: -torch.ones(n), keys.T_NEXT_STATE: s2, keys.T_DONE: torch.zeros(n, dtype=torch.bool)},
                            batch_size=[n])
-        for sign in (1.0, -1.0):
-            seen.clear()
-            critic_loss(layer.critic, Spy(), a, batch, loss_cfg, layer.H, noise={"target": torch.full((n, dim), sign)})
-            with torch.no_grad():
-                lo, hi = a.bounds(s2)
-                want = torch.maximum(torch.minimum(a(s2, batch[keys.T_GOAL]) + sign * 0.2 * a.spread, hi), lo)
-            torch.testing.assert_close(seen[0], want)
-            assert bool(((seen[0] >= lo - 1e-5) & (seen[0] <= hi + 1e-5)).all())
+        with torch.no_grad():
+            lo, hi = a.bounds(s2)
         if i == 1:
             assert a.spread[:2].tolist() == pytest.approx([2.4, 2.4]) and a.a_h[:2].tolist() == pytest.approx([8.0, 8.0])
-            base = sp.f_state_to_subgoal(s2)
-            torch.testing.assert_close(lo[:, :2], torch.maximum(base[:, :2] - 2.4, a.a_c[:2] - 8.0))
+            base, top = sp.f_state_to_subgoal(s2)[:, :2], (a.a_c + a.a_h)[:2]
+            torch.testing.assert_close(lo[:, :2], torch.maximum(base - 2.4, a.a_c[:2] - 8.0))
+            torch.testing.assert_close(hi[:, :2], torch.minimum(base + 2.4, top))
+            assert bool((base + 2.4 > top).any())  # the box caps some
         else:
             assert torch.equal(a.spread, a.a_h)
+        for push in (0.0, 30.0):  # the actor as it is, then driven to the top of its range (tanh saturated)
+            with torch.no_grad():
+                a.net.biases[-1].add_(push)
+            for draw, moved in ((1.0, 0.2), (-1.0, -0.2), (5.0, 0.5), (-5.0, -0.5)):
+                seen.clear()
+                critic_loss(layer.critic, Spy(), a, batch, loss_cfg, layer.H, noise={"target": torch.full((n, dim), draw)})
+                with torch.no_grad():
+                    want = torch.maximum(torch.minimum(a(s2, batch[keys.T_GOAL]) + moved * a.spread, hi), lo)
+                torch.testing.assert_close(seen[0], want)
+                assert bool(((seen[0] >= lo - 1e-5) & (seen[0] <= hi + 1e-5)).all())
+                if push and draw > 0:
+                    torch.testing.assert_close(seen[0], hi)  # at the edge, pushed further: clamped to the range

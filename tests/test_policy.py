@@ -127,7 +127,14 @@ def test_in_reach_explores_a_relative_subgoal_layer_within_its_own_range(conf_di
         a0, _ = policy._choose(0, s, g, off)
         box0 = agent.layers[0].action_box
         assert bool(((a0 >= box0.low) & (a0 <= box0.high)).all()) and float(a0.std(0).min()) > 0.5  # the whole joint box
-    policy = HierarchicalPolicy(agent, Exploration(0.0, 5.0, 0.0, True), explore=True, generator=torch.Generator().manual_seed(1))
-    a, _ = policy._choose(1, s, g, off)  # large noise: clipped to the range, not to the box
-    assert bool(((a >= lo - 1e-5) & (a <= hi + 1e-5)).all())
-    assert float(((a - lo).abs() < 1e-5).float().mean()) > 0.2  # many pressed against the range's edge
+    actor = agent.layers[1].actor
+    with torch.no_grad():
+        greedy = actor(s, g)
+    for in_reach in (True, False):  # each action exactly: the same draws, in the same order, either way
+        policy = HierarchicalPolicy(agent, Exploration(0.5, 0.1, 0.0, in_reach), explore=True, generator=torch.Generator().manual_seed(7))
+        a, _ = policy._choose(1, s, g, off)
+        gen = torch.Generator().manual_seed(7)
+        eps, u, r = torch.randn(greedy.shape, generator=gen), torch.rand(greedy.shape, generator=gen), torch.rand(B, generator=gen)
+        low, high, spread = (lo, hi, actor.spread) if in_reach else (box.low, box.high, box.half_range)
+        want = torch.where((r < 0.5)[:, None], low + u * (high - low), torch.maximum(torch.minimum(greedy + eps * 0.1 * spread, high), low))
+        assert torch.equal(a, want), in_reach

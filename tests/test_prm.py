@@ -118,6 +118,11 @@ def test_a_sparsified_roadmap_is_built_across_solves_when_the_budget_is_short():
     assert statuses[:1] == [Status.FAILED] and statuses[-1] is Status.EXACT  # 4 chunks, 3 a solve
 
 
+def test_sparsify_edges_needs_sparsify():
+    with pytest.raises(ValueError, match="set planner.sparsify"):
+        BufferPRM(sparsify=None, sparsify_edges=True)
+
+
 def test_sparsify_must_be_below_max_dist():
     with pytest.raises(ValueError, match="sparsify must be null or in"):
         BufferPRM(max_dist=3.0, sparsify=3.0)
@@ -323,8 +328,8 @@ def test_the_shipped_prm_plans_exactly_on_held_out_mazes_and_the_55x55_four_room
 
 
 def test_sparsify_edges_leaves_a_candidate_out_only_where_a_near_node_has_all_its_edges():
-    """``sparsify_edges``: every candidate left out has a kept node within ``sparsify`` both ways that has
-    every edge the candidate has to and from the nodes kept in earlier chunks (fresh distances); on the
+    """``sparsify_edges``: every candidate left out has a node kept before it within ``sparsify`` both ways
+    that has every edge the candidate has to and from the nodes kept before it (fresh distances); on the
     55x55 FourRooms, where the plain rule splits the roadmap, it stays one strongly connected piece."""
     from scipy.sparse.csgraph import connected_components
 
@@ -339,10 +344,10 @@ def test_sparsify_edges_leaves_a_candidate_out_only_where_a_near_node_has_all_it
     dropped = torch.nonzero(~is_kept).reshape(-1).tolist()
     assert dropped
     for x in dropped:
-        earlier = kept[kept < (x // 64) * 64]  # kept in the chunks before x's
+        before = kept[kept < x]  # the nodes kept when x's turn came (candidates are seen in draw order)
         ok = False
-        for c in kept[near[x, kept]].tolist():
-            others = earlier[earlier != c]
+        for c in before[near[x, before]].tolist():
+            others = before[before != c]
             out_ok = bool(((steps[x, others] >= M) | (steps[c, others] < M)).all())
             in_ok = bool(((steps[others, x] >= M) | (steps[others, c] < M)).all())
             ok = ok or (out_ok and in_ok)

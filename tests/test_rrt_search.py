@@ -14,7 +14,7 @@ from envs.point_maze import PointMazeEnv
 from hac.oracle import OracleAgent
 from planners.base import Budget, PlanningContext, Status
 from planners.distance import LearnedDistance
-from planners.rrt import HACRRT, _Ask
+from planners.rrt import HACRRT, _Ahead, _Ask
 from planners.rrt_connect import HACRRTConnect
 from tests.helpers import make_agent, plane_agent
 from tests.mazes import HELD_OUT
@@ -272,14 +272,15 @@ class _CheckAlone(HACRRT):
         return float((yield _Ask(i - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None
 
 
-@pytest.mark.parametrize("maze", ["spiral", "u_detour"])
-def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_plan(maze):
+@pytest.mark.parametrize(("maze", "name"), [("spiral", "rrt"), ("u_detour", "rrt"), ("spiral", "rrt_coarse")])
+def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_plan(maze, name):
     """The node layer's check also scores the would-be node toward the layer's goal (what the next step's
     connect check asks of it), and a check above the node layer is the first pass of the expansion below
-    it: every cached score after a solve equals a fresh pass over the tree, the plans are those of a
-    check that asks for nothing more, and they take fewer passes."""
+    it: every cached score after a solve equals a fresh pass over the tree, the plans (one query at a
+    time, and 4 in lockstep) are those of a check that asks for nothing more, and they take fewer passes.
+    rrt_coarse: the top layer's nodes, whose goals are in G (the check's goal turned into V)."""
     env, agent, (starts, goals) = _world(maze)
-    cfg = OmegaConf.to_container(_planner_cfg("rrt").planner)
+    cfg = OmegaConf.to_container(_planner_cfg(name).planner)
     kw = {k: v for k, v in cfg.items() if k not in ("name", "replan", "label")}
     ctx = PlanningContext(agent, goal_valid=env.is_free)
     ahead, alone = HACRRT(**kw).setup(ctx), _CheckAlone(**kw).setup(ctx)
@@ -296,7 +297,11 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
             n = len(sc.d)
             d, a = dist.with_actions(i, q.tree.states[:n], torch.tensor(key).expand(n, -1))
             assert torch.equal(sc.d, d) and torch.equal(sc.a, a), (i, key)
-    assert passes[0] < 0.85 * passes[1], passes
+    batched = [p.solve_many(starts[:4], goals[:4], budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(1))
+               for p in (ahead, alone)]
+    for x, y in zip(*batched):
+        assert x.status is y.status and torch.equal(x.waypoints, y.waypoints) and x.cost == y.cost
+    assert passes[0] < 0.85 * passes[1] if name == "rrt" else passes[0] <= passes[1], passes  # (coarse: 1-2 iterations, mostly connects)
 
 
 def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
@@ -313,7 +318,7 @@ def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
     for p in env.sample_free(3, torch.Generator().manual_seed(4)):
         rrt._add(q, p, 0, 1.0)
     d7, a7 = dist.with_actions(1, q.tree.states[7:8], g[None])
-    q.ahead = {(1, tuple(g.tolist()), 7): (d7[0], a7[0])}
+    q.ahead = _Ahead((1, tuple(g.tolist())), 7, d7[0], a7[0])
     steps, asked = rrt._scores(q, 1, g), []
     ask = next(steps)
     asked.append(ask.s)

@@ -15,7 +15,7 @@ sparsify: 1.1           # ours (after Sparse Graphical Memory): a buffer state j
                         # 30 exact but trained FourRooms .92 against .94 on 200 pairs)
 sparsify_chunk: 128     # candidates per batched pass while sparsifying
 sparsify_edges: false   # ours: a state is left out only if its near node also has every edge it has, to and from the nodes so
-                        # far (no path lost). Oracle 55x55 FourRooms: 636 nodes in one strongly connected piece, 30 of 30 exact
+                        # far (no edge among them lost). Oracle 55x55 FourRooms: 636 nodes in one strongly connected piece, 30 of 30 exact
                         # (no faster than null there: bench/prm_sparsify.py). Off by default: on a trained FourRooms agent the
                         # learned distances' margins kept 503 states (plain: 58; all 50 of 50 exact; built in 1.1 s against 0.2 s)
 prune_by_reach: true    # ours: the critic scores only pairs the env's speed limit lets be an edge ((ceil(max_dist) - 1) x one
