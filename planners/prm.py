@@ -52,11 +52,8 @@ class BufferPRM(Planner):
 
     def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
                  pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128,
-                 prune_by_reach: bool = False, sparsify_edges: bool = False):
+                 prune_by_reach: bool = False):
         super().__init__()
-        if sparsify_edges and sparsify is None:
-            raise ValueError("sparsify_edges keeps edges while sparsifying: set planner.sparsify (e.g. 1.1) too, or sparsify_edges=false")
-        self.sparsify_edges = sparsify_edges
         self.prune_by_reach = prune_by_reach
         if sparsify is not None and not 1.0 <= sparsify < max_dist:
             raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}: "
@@ -206,10 +203,8 @@ class BufferPRM(Planner):
             mutual = (cc <= tau) & (cc.T <= tau)
             new: list[int] = []
             for x in range(r1 - r0):  # greedy within the chunk, in draw order
-                if bool(covered[x]) or (new and bool(mutual[x, new].any())):
-                    if not self.sparsify_edges or self._interchangeable(x, new, out, inn, cc, rm["D"]):
-                        continue
-                new.append(x)
+                if not bool(covered[x]) and not (new and bool(mutual[x, new].any())):
+                    new.append(x)
             sel = torch.tensor(new, dtype=torch.long, device=kept.device)
             m = len(kept)
             D = torch.empty(m + len(new), m + len(new), device=rm["D"].device)
@@ -221,29 +216,6 @@ class BufferPRM(Planner):
         if "states" not in rm:
             rm["states"], rm["nodes"] = rm["cand_states"][rm["kept"]], rm["cand_nodes"][rm["kept"]]
         return True
-
-    def _interchangeable(self, x: int, new: list[int], out, inn, cc, D) -> bool:
-        """``sparsify_edges``: chunk candidate ``x`` has a node within ``sparsify`` both ways (a kept node, or
-        one of its chunk's ``new``) that also has every edge ``x`` has, to and from the nodes so far (kept and
-        new): leaving ``x`` out loses no edge among them (later nodes' edges to ``x`` are not compared: the
-        roadmap's connection is measured, not guaranteed). The distances are ``_build_sparse``'s: ``out``
-        candidate -> kept, ``inn`` kept -> candidate, ``cc`` within the chunk, ``D`` among the kept."""
-        M, tau, m = self.max_dist, self.sparsify, D.shape[0]
-        nw = torch.tensor(new, dtype=torch.long, device=D.device)
-
-        def edges(c: int) -> tuple[torch.Tensor, torch.Tensor]:  # node c's distances to / from the nodes so far
-            if c < m:  # a kept node
-                return torch.cat([D[c], inn[c, nw]]), torch.cat([D[:, c], out[nw, c]])
-            y = new[c - m]  # one of the chunk's new nodes
-            return torch.cat([out[y], cc[y, nw]]), torch.cat([inn[:, y], cc[nw, y]])
-
-        x_to, to_x = torch.cat([out[x], cc[x, nw]]), torch.cat([inn[:, x], cc[nw, x]])  # x -> node, node -> x
-        for c in torch.nonzero((x_to <= tau) & (to_x <= tau)).reshape(-1).tolist():
-            c_to, to_c = (e < M for e in edges(c))
-            c_to[c] = to_c[c] = True  # (x's edges to and from c itself)
-            if bool(((x_to >= M) | c_to).all()) and bool(((to_x >= M) | to_c).all()):
-                return True
-        return False
 
     def planner_data(self) -> PlannerData:
         if self._roadmap is None or self._roadmap["graph"] is None:

@@ -118,11 +118,6 @@ def test_a_sparsified_roadmap_is_built_across_solves_when_the_budget_is_short():
     assert statuses[:1] == [Status.FAILED] and statuses[-1] is Status.EXACT  # 4 chunks, 3 a solve
 
 
-def test_sparsify_edges_needs_sparsify():
-    with pytest.raises(ValueError, match="set planner.sparsify"):
-        BufferPRM(sparsify=None, sparsify_edges=True)
-
-
 def test_sparsify_must_be_below_max_dist():
     with pytest.raises(ValueError, match="sparsify must be null or in"):
         BufferPRM(max_dist=3.0, sparsify=3.0)
@@ -308,13 +303,13 @@ def _shipped_prm(env, agent, *overrides: str):
 def test_the_shipped_prm_plans_exactly_on_held_out_mazes_and_the_55x55_four_rooms(maze):
     """planner=prm as shipped (sparsified, pruned by reach), on the oracle's buffer of 2000 states: 12
     uniform pairs a maze all get exact plans, each hop in free space and an edge by layer 0's distance.
-    The 55x55 maze keeps every edge while sparsifying (``sparsify_edges=true``, as conf/planner/prm.yaml
-    says): sparsified plainly, with edges under 4 of layer 0's actions, its roadmap fell apart (15 of 30
-    cross-room plans approximate)."""
+    The 55x55 maze takes every drawn state as a node (``sparsify=null``, as conf/planner/prm.yaml says):
+    sparsified, with edges under 4 of layer 0's actions, its roadmap fell apart (15 of 30 cross-room
+    plans approximate)."""
     big = maze == "four_rooms_x5"
     env = PointMazeEnv(resize_factor=5, num_envs=1, seed=0) if big else PointMazeEnv(maze=HELD_OUT[maze], num_envs=1, seed=0)
     agent = OracleAgent(env, 3, 7 if big else 5, buffer_states=2000, seed=1)
-    prm = _shipped_prm(env, agent, *(["planner.sparsify_edges=true"] if big else []))
+    prm = _shipped_prm(env, agent, *(["planner.sparsify=null"] if big else []))
     prm.prepare(torch.Generator().manual_seed(0))
     starts, goals = env.sample_free(2 * 12, torch.Generator().manual_seed(5)).reshape(2, 12, 2)
     plans = prm.solve_many(agent.spaces.f_goal_to_state(starts), goals, budget=Budget(max_time=None, max_iterations=100),
@@ -325,38 +320,3 @@ def test_the_shipped_prm_plans_exactly_on_held_out_mazes_and_the_55x55_four_room
         assert bool(env.is_free(pts).all())
         steps = prm._steps(prm.dist(0, agent.spaces.f_goal_to_state(pts[:-1]), prm._targets(pts[1:])))
         assert bool((steps < prm.max_dist).all()), (maze, steps)
-
-
-def test_sparsify_edges_leaves_a_candidate_out_only_where_a_near_node_has_all_its_edges():
-    """``sparsify_edges``: every candidate left out has a node kept before it within ``sparsify`` both ways
-    that has every edge the candidate has to and from the nodes kept before it (fresh distances); on the
-    55x55 FourRooms, where the plain rule splits the roadmap, it stays one strongly connected piece."""
-    from scipy.sparse.csgraph import connected_components
-
-    env, _, prm = _oracle_prm(sparsify=2.0, sparsify_chunk=64, sparsify_edges=True)
-    prm.prepare(torch.Generator().manual_seed(0))
-    rm, M = prm._roadmap, prm.max_dist
-    steps = prm._steps(prm.dist.pairwise(0, rm["cand_states"], prm._targets(rm["cand_nodes"])))
-    n, kept = steps.shape[0], rm["kept"]
-    is_kept = torch.zeros(n, dtype=torch.bool)
-    is_kept[kept] = True
-    near = (steps <= 2.0) & (steps.T <= 2.0)
-    dropped = torch.nonzero(~is_kept).reshape(-1).tolist()
-    assert dropped
-    for x in dropped:
-        before = kept[kept < x]  # the nodes kept when x's turn came (candidates are seen in draw order)
-        ok = False
-        for c in before[near[x, before]].tolist():
-            others = before[before != c]
-            out_ok = bool(((steps[x, others] >= M) | (steps[c, others] < M)).all())
-            in_ok = bool(((steps[others, x] >= M) | (steps[others, c] < M)).all())
-            ok = ok or (out_ok and in_ok)
-        assert ok, x
-    big = PointMazeEnv(resize_factor=5, num_envs=1, seed=0)
-    agent = OracleAgent(big, 3, 7, buffer_states=2000, seed=1)
-    parts = []
-    for edges in ("false", "true"):
-        prm = _shipped_prm(big, agent, f"planner.sparsify_edges={edges}")
-        prm.prepare(torch.Generator().manual_seed(0))
-        parts.append(connected_components(prm._roadmap["graph"], directed=True, connection="strong")[0])
-    assert parts[0] > 1 and parts[1] == 1, parts
