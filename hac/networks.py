@@ -173,9 +173,12 @@ class Actor(nn.Module):
         """Pre-tanh activation -> action in the box."""
         if self.reach is None:
             return self.a_c + self.a_h * torch.tanh(pre)
-        base = torch.where(self.relative_action, self.f_state_to_action(s), self.a_c)
-        v = base + self.reach * torch.tanh(pre)
+        v = self._base(s) + self.reach * torch.tanh(pre)
         return torch.maximum(torch.minimum(v, self.a_c + self.a_h), self.a_c - self.a_h)
+
+    def _base(self, s: torch.Tensor) -> torch.Tensor:
+        """What ``reach`` is measured from: ``f_{S->V}(s)`` for a relative subgoal layer, else the box's centre."""
+        return torch.where(self.relative_action, self.f_state_to_action(s), self.a_c)
 
     def bounds(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The actions the actor can give at ``s``, per dimension ``(low, high)``: the box, or (with ``reach``)
@@ -183,7 +186,7 @@ class Actor(nn.Module):
         lo, hi = self.a_c - self.a_h, self.a_c + self.a_h
         if self.reach is None:
             return lo.expand(*s.shape[:-1], -1), hi.expand(*s.shape[:-1], -1)
-        base = torch.where(self.relative_action, self.f_state_to_action(s), self.a_c)
+        base = self._base(s)
         return torch.maximum(base - self.reach, lo), torch.minimum(base + self.reach, hi)
 
     @property
