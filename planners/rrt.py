@@ -484,7 +484,7 @@ class HACRRT(Planner):
                 here = sp.f_state_to_subgoal(s)
                 v, frac = here + (v - here) * 0.5, frac * 0.5
             thr = self.thresholds[i - 1] * (frac if self.scale_threshold else 1.0)
-            d, ahead = yield from self._check(q, i, j, s, v, g)
+            d, ahead, to_targets = yield from self._check(q, i, j, s, v, g)
             if d >= thr:  # the collision check
                 if i == self.node_layer:
                     q.rejected.append(sp.f_subgoal_to_goal(v))
@@ -496,24 +496,40 @@ class HACRRT(Planner):
                 self._add(q, sp.f_subgoal_to_goal(v), j, d)
                 if ahead is not None and len(q.tree) > size:
                     q.ahead = ahead._replace(node=size)
-                yield from self._added(q, size)
+                yield from self._added(q, size, to_targets)
             return
 
     def _check(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, v: torch.Tensor, g: torch.Tensor):
         """The collision check of layer i's subgoal v from node j (state s): ``-Q_{i-1}(s, v)``, in the ask
         that also brings what comes next. Above the node layer, the check is the first pass of layer i-1's
         expansion toward v: every node scored toward v at once. At the node layer m, with ``connect``, the
-        ask also scores the would-be node toward this expansion's goal ``g`` by layer m-1: what the next
-        step's connect check (and tie-break) asks of a new node. Returns ``(d, ahead)``, ahead the new
-        node's ``_Ahead`` (its index still to be set) or None (a generator of ``_Ask``)."""
+        ask also scores the would-be node by layer m-1 toward this expansion's goal ``g`` (what the next
+        step's connect check and tie-break ask of a new node) and toward the join targets (``_targets``:
+        the query goal, which joins the tree from the new node when the check passes for it). Returns
+        ``(d, ahead, to_targets)``: ahead the new node's ``_Ahead`` (its index still to be set) or None,
+        to_targets its distances to the join targets or None (a generator of ``_Ask``)."""
         m, sp = self.node_layer, self.context.spaces
         if i > m:
-            return float((yield from self._scores(q, i - 1, v)).d[j]), None
+            return float((yield from self._scores(q, i - 1, v)).d[j]), None, None
         if not self.connect:
-            return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None
+            return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None, None
         g0 = sp.f_goal_to_subgoal(g) if self.context.agent.goal_in_g(m) else g
-        d, a = yield _Ask(m - 1, torch.stack([s, sp.f_goal_to_state(sp.f_subgoal_to_goal(v))]), torch.stack([v, g0]))
-        return float(d[0]), _Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1])
+        targets = self._targets(q)
+        w = sp.f_goal_to_state(sp.f_subgoal_to_goal(v))
+        d, a = yield _Ask(m - 1, torch.cat([torch.stack([s, w]), w.expand(len(targets), -1)]),
+                          torch.cat([torch.stack([v, g0]), targets]))
+        return float(d[0]), _Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1]), d[2:]
+
+    def _targets(self, q: RRTQuery) -> torch.Tensor:
+        """What a node that passes the node layer's check is tested against, as layer m-1's goals ``(T, dim)``:
+        the query goal (``rrt_connect``: every goal-tree node)."""
+        return self.context.agent.to_layer_goal(self.node_layer - 1, q.goal).unsqueeze(0)
+
+    def _ask_targets(self, q: RRTQuery):
+        """Layer m-1's distances ``(T,)`` from the newest node to ``_targets``, in one ask (a generator of ``_Ask``)."""
+        t = self._targets(q)
+        d, _ = yield _Ask(self.node_layer - 1, q.tree.states[-1:].expand(len(t), -1), t)
+        return d
 
     def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor):
         """``connect`` (ours; the seed's code adds a target the layer below deems close): the node
@@ -527,8 +543,10 @@ class HACRRT(Planner):
         size = len(q.tree)
         node = g_star if self.context.agent.goal_in_g(m) else self.context.spaces.f_subgoal_to_goal(g_star)
         self._add(q, node, j, d)
-        yield from self._added(q, size)
-        return len(q.tree) > size
+        joined = len(q.tree) > size
+        to_targets = (yield from self._ask_targets(q)) if joined and q.found < 0 and not self.lazy else None  # (no check asked for it)
+        yield from self._added(q, size, to_targets)
+        return joined
 
     def _select_goal(self, q: RRTQuery, i: int, g: torch.Tensor) -> torch.Tensor:
         """The top layer pursues the query goal with probability ``goal_bias``; a lower layer its
@@ -630,9 +648,17 @@ class HACRRT(Planner):
         if bool(reached(node, q.goal, sp.goal_threshold)):
             q.found = j
 
-    def _added(self, q: RRTQuery, size: int):
-        """After ``_add`` (the tree had ``size`` nodes): a subclass's further work on a new node (a generator
-        of ``_Ask``; ``rrt_connect`` tests it against the goal tree). Nothing here."""
+    def _added(self, q: RRTQuery, size: int, to_targets: torch.Tensor | None = None):
+        """After ``_add`` (the tree had ``size`` nodes): the goal connection (``connect``). ``to_targets``: layer
+        m-1's distances from a node that passed the check to ``_targets`` (asked with the check); where the
+        check passes for the query goal too (``-Q_{m-1} < threshold_{m-1}``, unscaled, as ``_connect``), the
+        goal joins as its child. None (a lazy node, a joined goal): nothing (a generator of ``_Ask``;
+        ``rrt_connect`` joins the goal tree instead)."""
+        if to_targets is None or len(q.tree) == size or q.found >= 0:
+            return
+        d = float(to_targets[0])
+        if d < self.thresholds[self.node_layer - 1]:
+            self._add(q, q.goal, len(q.tree) - 1, d)
         yield from ()
 
     def _off_support(self, node: torch.Tensor) -> bool:

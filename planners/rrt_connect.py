@@ -68,9 +68,12 @@ class HACRRTConnect(HACRRT):
                           goals.unsqueeze(0).expand(M, -1, -1).reshape(M * N, -1))
         return d.reshape(M, N)
 
-    def _added(self, q: ConnectQuery, size: int):
-        if len(q.tree) > size and q.found < 0:  # a new start-tree node: does it reach the goal tree?
-            d = (yield from self._reaches(q.tree.states[-1:], q.goal_tree.nodes))[0]
+    def _targets(self, q: ConnectQuery) -> torch.Tensor:
+        return self._goals(self.node_layer - 1, q.goal_tree.nodes)
+
+    def _added(self, q: ConnectQuery, size: int, to_targets: torch.Tensor | None = None):
+        if len(q.tree) > size and q.found < 0:  # a new start-tree node: does it reach the goal tree? (asked with its check)
+            d = to_targets if to_targets is not None else (yield from self._ask_targets(q))
             self._join(q, len(q.tree) - 1, d, along_goal_tree=True)
 
     def _join(self, q: ConnectQuery, j: int, d: torch.Tensor, along_goal_tree: bool) -> None:

@@ -114,6 +114,74 @@ def test_connect_adds_layer_1s_goal_when_layer_0_deems_it_close():
             assert torch.allclose(new, torch.tensor([1.5, 4.0]))  # 0.5 along the straight line
 
 
+def _answer_counting(rrt, steps):
+    """``HACRRT.answer`` that also returns the asks, ``[(layer, rows), ...]``."""
+    asks, reply = [], None
+    try:
+        while True:
+            ask = steps.send(reply)
+            asks.append((ask.i, ask.s.shape[0]))
+            reply = rrt.dist.with_actions(ask.i, ask.s, ask.g)
+    except StopIteration as stop:
+        return stop.value, asks
+
+
+@pytest.mark.parametrize(("goal", "joins"), [((1.5, 4.5), True), ((3.5, 4.5), False)])
+def test_a_checked_node_within_reach_of_the_query_goal_joins_it_in_the_checks_own_ask(goal, joins):
+    """far_door, the oracle: layer 1 heads for the hall's far end; its first node lands 4 cells along, at
+    (0.5, 4.5). A query goal one cell from it joins the tree as its child, its edge the distance layer 0
+    gives afresh, with no pass beyond the check (one ask of 3 rows: the check, the would-be node toward the
+    layer's goal, toward the query goal). A goal behind the wall (the door is 5 cells on) does not join."""
+    env = PointMazeEnv(maze=HELD_OUT["far_door"], num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    rrt = HACRRT(connect=True, tie_tol=0.3, interp_dist=None).setup(PlanningContext(agent, goal_valid=env.is_free))
+    goal = torch.tensor(goal)
+    q = rrt.new_query(torch.tensor([0.5, 0.5]), goal, Budget(max_time=None, max_iterations=10), torch.Generator())
+    far = torch.tensor([0.5, 10.5])  # layer 1's goal (V is G on the point maze)
+    _, asks = _answer_counting(rrt, rrt._attempt(q, 1, 0, q.tree.states[0], far, far))
+    assert asks == [(1, 1), (0, 3)]  # the root's layer-1 score (the proposal), then the check with its two rows ahead
+    assert torch.allclose(q.tree.nodes[1], torch.tensor([0.5, 4.5]), atol=1e-4)
+    if joins:
+        assert len(q.tree) == 3 and q.found == 2 and int(q.tree.parent[2]) == 1 and torch.equal(q.tree.nodes[2], goal)
+        fresh = LearnedDistance(agent)(0, q.tree.states[1:2], goal[None])
+        assert torch.allclose(q.tree.edge_cost[2:3], fresh) and float(fresh[0]) < rrt.thresholds[0]
+    else:
+        assert len(q.tree) == 2 and q.found == -1
+
+
+def test_rrt_connect_tests_a_checked_node_against_every_goal_tree_node_in_the_checks_own_ask():
+    """rrt_connect with connect: the would-be node's distances to the goal tree's nodes come with its check
+    (one ask of 2 + T rows), and the trees join at the goal-tree node it reaches (not the root, behind the wall)."""
+    env = PointMazeEnv(maze=HELD_OUT["far_door"], num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    rrt = HACRRTConnect(connect=True, tie_tol=0.3, interp_dist=None).setup(PlanningContext(agent, goal_valid=env.is_free))
+    sp = agent.spaces
+    q = rrt.new_query(torch.tensor([0.5, 0.5]), torch.tensor([4.5, 0.5]), Budget(max_time=None, max_iterations=10), torch.Generator())
+    for x in ((3.5, 8.5), (1.5, 4.5), (0.5, 9.5)):  # goal-tree nodes; (1.5, 4.5) one cell from where the new node lands
+        x = torch.tensor(x)
+        q.goal_tree.add(x, sp.f_goal_to_state(x), 0, 1.0)
+    far = torch.tensor([0.5, 10.5])
+    _, asks = _answer_counting(rrt, rrt._attempt(q, 1, 0, q.tree.states[0], far, far))
+    assert asks == [(1, 1), (0, 2 + 4)]
+    assert len(q.tree) == 2 and q.link == (1, 2) and q.found == 1
+    fresh = LearnedDistance(agent)(0, q.tree.states[1:2], q.goal_tree.nodes[2:3])
+    assert q.link_cost == pytest.approx(float(fresh[0]))
+
+
+def test_a_node_that_connect_joins_is_tested_against_the_query_goal_in_one_ask():
+    """connect adds layer 1's goal itself (no check of its own was asked for it): one ask of layer 0 from it
+    to the query goal, which then joins it."""
+    env = PointMazeEnv(maze=HELD_OUT["far_door"], num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    rrt = HACRRT(connect=True, tie_tol=0.3).setup(PlanningContext(agent, goal_valid=env.is_free))
+    goal = torch.tensor([1.5, 3.5])
+    q = rrt.new_query(torch.tensor([0.5, 0.5]), goal, Budget(max_time=None, max_iterations=10), torch.Generator())
+    sub = torch.tensor([0.5, 2.5])  # 2 cells from the root: connect's check passes
+    joined, asks = _answer_counting(rrt, rrt._connect(q, 0, q.tree.states[0], sub))
+    assert joined and asks == [(0, 1), (0, 1)]  # connect's check, then the new node toward the query goal
+    assert len(q.tree) == 3 and q.found == 2 and int(q.tree.parent[2]) == 1 and torch.equal(q.tree.nodes[2], goal)
+
+
 @pytest.mark.parametrize("tie_tol", [None, 0.3])
 def test_the_score_cache_gives_the_nearest_node_of_a_fresh_pass_as_the_tree_grows(tie_tol):
     torch.manual_seed(0)
@@ -266,10 +334,16 @@ def test_lazy_refuses_the_options_that_need_the_check_at_once():
 
 
 class _CheckAlone(HACRRT):
-    """HAC-RRT whose collision check asks for nothing more (the check of each layer before scores were asked with it)."""
+    """HAC-RRT whose collision check asks for nothing more (the check of each layer before scores were asked with it);
+    the would-be node's distances to the join targets come in an ask of their own."""
 
     def _check(self, q, i, j, s, v, g):
-        return float((yield _Ask(i - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None
+        d = float((yield _Ask(i - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0])
+        if i != self.node_layer or not self.connect:
+            return d, None, None
+        w = self.context.spaces.f_goal_to_state(self.context.spaces.f_subgoal_to_goal(v))
+        t = self._targets(q)
+        return d, None, (yield _Ask(i - 1, w.expand(len(t), -1), t))[0]
 
 
 @pytest.mark.parametrize(("maze", "name"), [("spiral", "rrt"), ("u_detour", "rrt"), ("spiral", "rrt_coarse")])
