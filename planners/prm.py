@@ -22,6 +22,11 @@ pairs no edge anyway, so the roadmap is the same for it; a learned one loses onl
 could follow in that many actions. On a maze much larger than that reach most pairs go (the 55x55
 FourRooms, the ant); on the 11x11 FourRooms 36% of a 1000-node roadmap's pairs are left.
 
+``layer=auto`` (ours, the default in ``conf/planner/prm.yaml``): the lowest layer's roadmap, unless it does
+not hold together (fewer than ``connected`` of its nodes in its largest strongly connected component: on
+the oracle's 55x55 FourRooms layer 0's sparsified roadmap fell into 16 pieces, the largest 71% of it);
+then the next layer's (``_build``).
+
 A query connects the start and the goal to the roadmap with the same distance. During execution
 the waypoint is re-chosen in closed loop (``select_waypoint``): from the current state, the node
 ``w`` in reach minimising ``d(s, w) + path(w, goal)``, or the goal itself once it is in reach.
@@ -36,7 +41,7 @@ import time
 import numpy as np
 import torch
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra, shortest_path
+from scipy.sparse.csgraph import connected_components, dijkstra, shortest_path
 
 from envs import keys
 from envs.spaces import reached
@@ -50,10 +55,16 @@ class BufferPRM(Planner):
     name = "prm"
     closed_loop = True
 
-    def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int = 0, ensemble_reduce: str = "min",
+    def __init__(self, n_nodes: int = 1000, max_dist: float = 3.0, layer: int | str = 0, ensemble_reduce: str = "min",
                  pairs_per_iteration: int = 65_536, sparsify: float | None = None, sparsify_chunk: int = 128,
-                 prune_by_reach: bool = False):
+                 prune_by_reach: bool = False, connected: float = 0.95):
         super().__init__()
+        if isinstance(layer, str) and layer != "auto":
+            raise ValueError(f"prm layer must be a layer index or 'auto' (the lowest layer whose roadmap holds together), got {layer!r}")
+        if not 0.0 < connected <= 1.0:
+            raise ValueError(f"connected must be in (0, 1] (the share of the roadmap's nodes in its largest strongly connected "
+                             f"component that layer=auto accepts), got {connected}")
+        self.auto, self.connected = layer == "auto", connected
         self.prune_by_reach = prune_by_reach
         if sparsify is not None and not 1.0 <= sparsify < max_dist:
             raise ValueError(f"sparsify must be null or in [1, max_dist={max_dist}) (actions to go, both ways), got {sparsify}: "
@@ -67,21 +78,31 @@ class BufferPRM(Planner):
             raise ValueError(f"max_dist must be > 0 (in the layer's steps), got {max_dist}")
         if pairs_per_iteration < 1:
             raise ValueError(f"pairs_per_iteration must be >= 1, got {pairs_per_iteration}")
-        self.n_nodes, self.max_dist, self.layer, self.ensemble_reduce = n_nodes, max_dist, layer, ensemble_reduce
+        self.n_nodes, self.max_dist, self.layer, self.ensemble_reduce = n_nodes, max_dist, 0 if self.auto else layer, ensemble_reduce
         self.pairs_per_iteration = pairs_per_iteration
         self._roadmap = None
 
     def setup(self, context) -> BufferPRM:
         super().setup(context)
+        self._layers = [L for L in range(context.agent.k) if getattr(context.agent.layers[L], "buffer", None) is not None]
+        if self.auto:
+            if not self._layers:
+                raise ValueError("prm layer=auto: no layer has a replay buffer to build a roadmap from")
+            self.layer = self._layers[0]
         if self.layer < 0:  # counted from the top, as a Python index (-1: the top layer)
             self.layer += context.agent.k
         if not 0 <= self.layer < context.agent.k:
-            raise ValueError(f"prm layer must be in [0, {context.agent.k - 1}], got {self.layer}")
-        if getattr(context.agent.layers[self.layer], "buffer", None) is None:
+            raise ValueError(f"prm layer must be in [0, {context.agent.k - 1}] or auto, got {self.layer}")
+        if self.layer not in self._layers:
             raise ValueError(f"layer {self.layer} has no replay buffer to build a roadmap from")
         self.dist = LearnedDistance(context.agent, self.ensemble_reduce)
-        self._bound = self._reach_bound() if self.prune_by_reach else None
+        self._use_layer(self.layer)
         return self
+
+    def _use_layer(self, layer: int) -> None:
+        """Build on ``layer`` from now on (its buffer, distance and reach)."""
+        self.layer, self._roadmap = layer, None
+        self._bound = self._reach_bound() if self.prune_by_reach else None
 
     def _reach_bound(self) -> torch.Tensor:
         """``(dim goal_layer,)``: how far apart, per dimension of the layer's goals, two states can lie
@@ -124,7 +145,28 @@ class BufferPRM(Planner):
         return time.perf_counter() - t0
 
     def _build(self, clock: BudgetClock, rng: torch.Generator) -> bool:
-        """Build (or go on building) the roadmap within ``clock``; True once it is complete."""
+        """Build (or go on building) the roadmap within ``clock``; True once it is complete.
+
+        ``layer=auto`` (ours): the roadmap of the lowest layer with a buffer, unless fewer than ``connected`` of
+        its nodes lie in its largest strongly connected component (a layer whose reach is short for the
+        maze, or a roadmap thinned by ``sparsify`` until it falls apart); then the next layer's, up to the top.
+        A roadmap whose buffer was written to is chosen again from the lowest layer."""
+        if self.auto and not self._current():
+            self._use_layer(self._layers[0])
+        while True:
+            if not self._build_layer(clock, rng):
+                return False
+            if not self.auto or self._roadmap["connected"] >= self.connected or self.layer == self._layers[-1]:
+                return True
+            self._use_layer(self._layers[self._layers.index(self.layer) + 1])
+
+    def _current(self) -> bool:
+        """A roadmap (complete or not) exists for the current layer's buffer as it is now."""
+        buf = self._buffer
+        return self._roadmap is not None and self._roadmap["version"] == (id(buf), buf.write_count)
+
+    def _build_layer(self, clock: BudgetClock, rng: torch.Generator) -> bool:
+        """``_build`` on the current layer."""
         buf = self._buffer
         version = (id(buf), buf.write_count)
         rm = self._roadmap
@@ -158,7 +200,9 @@ class BufferPRM(Planner):
             W = torch.where(D < self.max_dist, D, torch.zeros_like(D)).cpu().numpy().astype(np.float64)
             np.fill_diagonal(W, 0.0)  # (every cost is >= 1 action: a 0 is no edge)
             graph = csr_matrix(W)
-            rm.update(edges=torch.nonzero(torch.as_tensor(W) > 0), graph=graph, reversed=graph.T.tocsr())
+            _, component = connected_components(graph, directed=True, connection="strong")
+            rm.update(edges=torch.nonzero(torch.as_tensor(W) > 0), graph=graph, reversed=graph.T.tocsr(),
+                      connected=float(np.bincount(component).max()) / W.shape[0])
         return True
 
     def roadmap_costs(self) -> torch.Tensor:

@@ -107,6 +107,8 @@ EVALUATE = [
     (["agent=oracle", "planner=rrt", "planner.support_radius=0"], "planner=rrt: support_radius must be > 0"),
     (["agent=oracle", "planner=prm", "planner.n_nodes=1"], "planner=prm: n_nodes must be >= 2"),
     (["agent=oracle", "planner=prm", "planner.sparsify=9"], "planner=prm: sparsify must be null or in"),
+    (["agent=oracle", "planner=prm", "planner.layer=lowest"], "planner=prm: prm layer must be a layer index or 'auto'"),
+    (["agent=oracle", "planner=prm", "planner.connected=0"], "planner=prm: connected must be in (0, 1]"),
     (["agent=oracle", "planner=rrt", "execute.replan=maybe"], "execute.replan must be true or false"),
     (["agent=oracle", "env.map=['010','111','000']"], "free space is not connected"),
     (["agent=oracle", "env=ant"], "has no gait for env=ant"),

@@ -320,3 +320,42 @@ def test_the_shipped_prm_plans_exactly_on_held_out_mazes_and_the_55x55_four_room
         assert bool(env.is_free(pts).all())
         steps = prm._steps(prm.dist(0, agent.spaces.f_goal_to_state(pts[:-1]), prm._targets(pts[1:])))
         assert bool((steps < prm.max_dist).all()), (maze, steps)
+
+
+def _prm_cfg(*overrides):
+    with initialize_config_dir(str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        return compose("evaluate", overrides=["planner=prm", *overrides]).planner
+
+
+def test_layer_auto_takes_the_lowest_layer_whose_roadmap_holds_together():
+    """planner=prm as shipped (layer=auto), the oracle: on FourRooms x1 layer 0's sparsified roadmap is one
+    strongly connected piece and is kept; on the 55x55 FourRooms it falls apart (under ``connected`` of its
+    nodes in the largest piece, and cross-room plans come out approximate), so the roadmap is layer 1's,
+    whole, and every cross-room plan is exact. A write to its buffer makes the next solve choose again
+    from layer 0."""
+    from planners.comparison import cross_room_pairs
+
+    for rf, H, want in ((1, 5, 0), (5, 7, 1)):
+        env = PointMazeEnv(resize_factor=rf, num_envs=1, seed=0)
+        agent = OracleAgent(env, 3, H, buffer_states=2000, seed=1)
+        ctx = PlanningContext(agent, goal_valid=env.is_free)
+        auto = make_planner(_prm_cfg()).setup(ctx)
+        auto.prepare(torch.Generator().manual_seed(0))
+        assert auto.layer == want and auto._roadmap["connected"] >= auto.connected
+        starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 8, 7)
+        plans = auto.solve_many(starts, goals, budget=Budget(max_time=None, max_iterations=5), rng=torch.Generator())
+        assert all(p.status is Status.EXACT and p.layer == want for p in plans)
+        if want == 1:
+            low = make_planner(_prm_cfg("planner.layer=0")).setup(ctx)
+            low.prepare(torch.Generator().manual_seed(0))
+            assert low._roadmap["connected"] < auto.connected
+            statuses = [p.status for p in low.solve_many(starts, goals, budget=Budget(max_time=None, max_iterations=5),
+                                                         rng=torch.Generator())]
+            assert Status.APPROXIMATE in statuses
+            tried = []
+            use = auto._use_layer
+            auto._use_layer = lambda layer, tried=tried, use=use: (tried.append(layer), use(layer))
+            buf = agent.layers[1].buffer
+            buf.extend(buf.storage[torch.arange(4)])  # layer 1's buffer written to: the roadmap is stale
+            auto.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=10**6), rng=torch.Generator())
+            assert tried == [0, 1] and auto.layer == 1

@@ -3,7 +3,10 @@
 name: prm
 n_nodes: 1000
 max_dist: 4.0           # in the layer's own actions to go (1 - Q; Q is bounded to [-H, 0])
-layer: 0                # whose buffer, distance and execution
+layer: auto             # whose buffer, distance and execution; auto (ours): the lowest layer whose roadmap holds together
+                        # (>= `connected` of its nodes in one strongly connected component), else the next one up: layer 0 on
+                        # every test maze, FourRooms x1 and trained FourRooms, layer 1 on the oracle's 55x55 FourRooms
+connected: 0.95         # layer=auto: the share of the roadmap's nodes its largest strongly connected component must hold
 ensemble_reduce: min    # pessimistic over a critic ensemble
 pairs_per_iteration: 65536  # roadmap distances per budget iteration (its nodes are drawn with evaluate's seed)
 sparsify: 1.1           # ours (after Sparse Graphical Memory): a buffer state joins the roadmap only if no node is within this
