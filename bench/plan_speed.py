@@ -75,10 +75,11 @@ def pct(xs, q):
 def time_planner(planner, agent, timer, starts, goals, budget):
     build = planner.prepare(torch.Generator().manual_seed(0))  # a roadmap: built once, timed apart from the queries
     times, inside, q, p, n, it, status = [], [], [], [], [], [], {"exact": 0, "approximate": 0, "failed": 0}
-    for s, g in zip(starts, goals):
+    for k, (s, g) in enumerate(zip(starts, goals)):
         s_in = agent.spaces.f_goal_to_state(s) if s.shape[-1] != agent.spaces.state.dim else s
         timer.seconds = 0.0
-        r = planner.solve(s_in, g, budget=budget, rng=torch.Generator().manual_seed(0))
+        # each query its own seed (one seed for all gave every query the same sequence of draws: the same random goals)
+        r = planner.solve(s_in, g, budget=budget, rng=torch.Generator().manual_seed(k))
         times.append(r.stats.wall_time)
         inside.append(timer.seconds)
         q.append(r.stats.q_evals)
