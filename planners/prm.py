@@ -150,15 +150,20 @@ class BufferPRM(Planner):
         ``layer=auto`` (ours): the roadmap of the lowest layer with a buffer, unless fewer than ``connected`` of
         its nodes lie in its largest strongly connected component (a layer whose reach is short for the
         maze, or a roadmap thinned by ``sparsify`` until it falls apart); then the next layer's, up to the top.
-        A roadmap whose buffer was written to is chosen again from the lowest layer."""
+        A layer whose buffer holds fewer than 2 states is passed over, and the last roadmap kept if none is left.
+        When the current roadmap's buffer was written to, the layer is chosen again from the lowest."""
         if self.auto and not self._current():
-            self._use_layer(self._layers[0])
+            self._use_layer(next((L for L in self._layers if self._usable(L)), self._layers[0]))
         while True:
             if not self._build_layer(clock, rng):
                 return False
-            if not self.auto or self._roadmap["connected"] >= self.connected or self.layer == self._layers[-1]:
+            up = [L for L in self._layers if L > self.layer and self._usable(L)]
+            if not self.auto or self._roadmap["connected"] >= self.connected or not up:
                 return True
-            self._use_layer(self._layers[self._layers.index(self.layer) + 1])
+            self._use_layer(up[0])
+
+    def _usable(self, layer: int) -> bool:
+        return len(self.context.agent.layers[layer].buffer) >= 2
 
     def _current(self) -> bool:
         """A roadmap (complete or not) exists for the current layer's buffer as it is now."""
@@ -285,7 +290,10 @@ class BufferPRM(Planner):
         t0 = time.perf_counter()
         self.dist.reset_stats()
         clock = BudgetClock(budget)
-        if not self._build(clock, rng):  # the budget ended first: no plan yet, the roadmap waits half-built
+        # layer=auto: the roadmap is built whole at the first solve, its time counted there (a plan's layer, which the
+        # executor holds every plan of a batch and every re-plan to, is known only once the roadmap is complete)
+        build = BudgetClock(Budget(max_time=None, max_iterations=sys.maxsize)) if self.auto else clock
+        if not self._build(build, rng):  # the budget ended first: no plan yet, the roadmap waits half-built
             rm, stats = self._roadmap, self.dist.stats
             stats.iterations, stats.nodes = clock.iterations, len(rm["kept"]) if "kept" in rm else rm["rows"]
             stats.wall_time = time.perf_counter() - t0

@@ -332,7 +332,8 @@ def test_layer_auto_takes_the_lowest_layer_whose_roadmap_holds_together():
     strongly connected piece and is kept; on the 55x55 FourRooms it falls apart (under ``connected`` of its
     nodes in the largest piece, and cross-room plans come out approximate), so the roadmap is layer 1's,
     whole, and every cross-room plan is exact. A write to its buffer makes the next solve choose again
-    from layer 0."""
+    from layer 0, and builds the whole roadmap whatever the solve's budget (a plan's layer is known only
+    then). With no states in the layers above, layer 0's roadmap is kept, pieces and all."""
     from planners.comparison import cross_room_pairs
 
     for rf, H, want in ((1, 5, 0), (5, 7, 1)):
@@ -357,5 +358,10 @@ def test_layer_auto_takes_the_lowest_layer_whose_roadmap_holds_together():
             auto._use_layer = lambda layer, tried=tried, use=use: (tried.append(layer), use(layer))
             buf = agent.layers[1].buffer
             buf.extend(buf.storage[torch.arange(4)])  # layer 1's buffer written to: the roadmap is stale
-            auto.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=10**6), rng=torch.Generator())
-            assert tried == [0, 1] and auto.layer == 1
+            plan = auto.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=1), rng=torch.Generator())
+            assert tried == [0, 1] and auto.layer == 1 and plan.status is Status.EXACT and plan.layer == 1
+            for layer in agent.layers[1:]:
+                layer.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+            auto.clear()
+            auto.prepare(torch.Generator().manual_seed(0))
+            assert auto.layer == 0 and auto._roadmap["connected"] < auto.connected

@@ -126,25 +126,32 @@ def _answer_counting(rrt, steps):
         return stop.value, asks
 
 
-@pytest.mark.parametrize(("goal", "joins"), [((1.5, 4.5), True), ((3.5, 4.5), False)])
-def test_a_checked_node_within_reach_of_the_query_goal_joins_it_in_the_checks_own_ask(goal, joins):
+@pytest.mark.parametrize(("goal", "interp", "outcome"), [((1.5, 4.5), None, "joins"), ((3.5, 4.5), None, "behind the wall"),
+                                                        ((0.5, 4.7), None, "the node reaches it"), ((1.5, 5.0), 2.0, "joins")])
+def test_a_checked_node_within_reach_of_the_query_goal_joins_it_in_the_checks_own_ask(goal, interp, outcome):
     """far_door, the oracle: layer 1 heads for the hall's far end; its first node lands 4 cells along, at
-    (0.5, 4.5). A query goal one cell from it joins the tree as its child, its edge the distance layer 0
-    gives afresh, with no pass beyond the check (one ask of 3 rows: the check, the would-be node toward the
-    layer's goal, toward the query goal). A goal behind the wall (the door is 5 cells on) does not join."""
+    (0.5, 4.5) (2 cells with interp_dist 2). A query goal within layer 0's check of it joins the tree as its
+    child, its edge the distance layer 0 gives afresh, with no pass beyond the check (one ask of 3 rows: the
+    check, the would-be node toward the layer's goal, toward the query goal); the check is the unscaled one
+    (with interp_dist 2 the goal is farther than the scaled threshold of the node's own check). A goal
+    behind the wall (the door is 5 cells on) does not join; nor does one the node itself reaches (no copy)."""
     env = PointMazeEnv(maze=HELD_OUT["far_door"], num_envs=1, seed=0)
     agent = OracleAgent(env, 3, 5, buffer_states=0)
-    rrt = HACRRT(connect=True, tie_tol=0.3, interp_dist=None).setup(PlanningContext(agent, goal_valid=env.is_free))
+    rrt = HACRRT(connect=True, tie_tol=0.3, interp_dist=interp).setup(PlanningContext(agent, goal_valid=env.is_free))
     goal = torch.tensor(goal)
     q = rrt.new_query(torch.tensor([0.5, 0.5]), goal, Budget(max_time=None, max_iterations=10), torch.Generator())
     far = torch.tensor([0.5, 10.5])  # layer 1's goal (V is G on the point maze)
     _, asks = _answer_counting(rrt, rrt._attempt(q, 1, 0, q.tree.states[0], far, far))
     assert asks == [(1, 1), (0, 3)]  # the root's layer-1 score (the proposal), then the check with its two rows ahead
-    assert torch.allclose(q.tree.nodes[1], torch.tensor([0.5, 4.5]), atol=1e-4)
-    if joins:
+    assert torch.allclose(q.tree.nodes[1], torch.tensor([0.5, 4.5 if interp is None else 2.5]), atol=1e-4)
+    fresh = LearnedDistance(agent)(0, q.tree.states[1:2], goal[None])
+    if outcome == "joins":
         assert len(q.tree) == 3 and q.found == 2 and int(q.tree.parent[2]) == 1 and torch.equal(q.tree.nodes[2], goal)
-        fresh = LearnedDistance(agent)(0, q.tree.states[1:2], goal[None])
         assert torch.allclose(q.tree.edge_cost[2:3], fresh) and float(fresh[0]) < rrt.thresholds[0]
+        if interp is not None:
+            assert float(fresh[0]) >= rrt.thresholds[0] * interp / 4.0  # beyond the scaled check of the node itself
+    elif outcome == "the node reaches it":
+        assert len(q.tree) == 2 and q.found == 1
     else:
         assert len(q.tree) == 2 and q.found == -1
 
