@@ -87,7 +87,7 @@ def test_relative_inputs_feed_the_goal_offset_per_layer_reach(conf_dir):
     torch.testing.assert_close(rel, torch.tensor([[1.2, 0.0], [0.0, -1.2]]) / (8 * sp.step_reach))
     g = torch.tensor([[4.0, -2.0], [5.0, 5.0]])
     torch.testing.assert_close(_inputs(top.actor, s, g)[-1], torch.tensor([[3.0 / 8.0, 0.0], [0.0, 0.0]]))
-    assert l0.actor(s, v).shape == (2, 8) and l0.critic(s, v, torch.zeros(2, 8)).shape == (1, 2)
+    assert l0.actor(s, v).shape == (2, 8) and l0.critic(s, v, torch.zeros(2, 8)).shape == (cfg.agent.n_critics, 2)  # (critics, batch)
     # the same offset anywhere gives the same relative input
     shifted = sp.f_goal_to_state(torch.tensor([[-3.0, 1.0], [0.0, 0.0]]))
     v2 = v.clone()
