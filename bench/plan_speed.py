@@ -74,7 +74,8 @@ def pct(xs, q):
 
 def time_planner(planner, agent, timer, starts, goals, budget):
     build = planner.prepare(torch.Generator().manual_seed(0))  # a roadmap: built once, timed apart from the queries
-    times, inside, q, p, n, it, status = [], [], [], [], [], [], {"exact": 0, "approximate": 0, "failed": 0}
+    times, inside, q, p, n, it = [], [], [], [], [], []
+    status = {"exact": 0, "approximate": 0, "failed": 0}
     for k, (s, g) in enumerate(zip(starts, goals)):
         s_in = agent.spaces.f_goal_to_state(s) if s.shape[-1] != agent.spaces.state.dim else s
         timer.seconds = 0.0
@@ -152,7 +153,7 @@ def mazes(n_pairs: int):
         yield f"four_rooms_x{rf}", env, H, *cross_room_pairs(env.sample_start, env.sample_free, env.room_of, n_pairs, 2024)
 
 
-def oracle_section(n_pairs: int, budget: Budget, planners):
+def oracle_section(n_pairs: int, budget: Budget, planners, overrides=()):
     out = {}
     for name, env, H, starts, goals in mazes(n_pairs):
         agent = OracleAgent(env, 3, H, buffer_states=2000, seed=1)
@@ -160,7 +161,7 @@ def oracle_section(n_pairs: int, budget: Budget, planners):
         ctx = PlanningContext(agent, goal_valid=env.is_free)
         res = {}
         for p in planners:
-            res[p] = time_planner(make_planner(planner_cfg(p)).setup(ctx), agent, timer, starts, goals, budget)
+            res[p] = time_planner(make_planner(planner_cfg(p, overrides)).setup(ctx), agent, timer, starts, goals, budget)
             print(name, p, json.dumps({k: res[p][k] for k in ("median_ms", "p90_ms", "status", "iterations_median")}), flush=True)
         ref = ompl_rrt_connect(env.walls, starts, goals, float(env.spaces.goal_threshold[0]), budget.max_time or 1.0)
         if ref is not None:
@@ -170,7 +171,7 @@ def oracle_section(n_pairs: int, budget: Budget, planners):
     return out
 
 
-def trained_section(checkpoint: str, n_pairs: int, budget: Budget, planners):
+def trained_section(checkpoint: str, n_pairs: int, budget: Budget, planners, overrides=()):
     agent, spec = agent_from_checkpoint(load_checkpoint(checkpoint), "cpu")
     env = spec.build(1, 0)
     starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, n_pairs, 2024)
@@ -178,7 +179,7 @@ def trained_section(checkpoint: str, n_pairs: int, budget: Budget, planners):
     ctx = PlanningContext(agent, goal_valid=env.is_free)
     res = {}
     for p in planners:
-        res[p] = time_planner(make_planner(planner_cfg(p)).setup(ctx), agent, timer, starts, goals, budget)
+        res[p] = time_planner(make_planner(planner_cfg(p, overrides)).setup(ctx), agent, timer, starts, goals, budget)
         print("trained", p, json.dumps({k: res[p][k] for k in ("median_ms", "p90_ms", "status", "iterations_median")}), flush=True)
     if hasattr(env, "walls"):
         ref = ompl_rrt_connect(env.walls, starts, goals, float(env.spaces.goal_threshold[0]), budget.max_time or 1.0)
@@ -221,16 +222,17 @@ def main() -> None:
     ap.add_argument("--max-time", type=float, default=2.0, help="the wall-time budget of a solve, seconds")
     ap.add_argument("--planners", nargs="+", default=list(PLANNERS), help="conf/planner names")
     ap.add_argument("--skip-oracle", action="store_true")
+    ap.add_argument("--set", nargs="*", default=[], help="config overrides for every planner, e.g. planner.ask_ahead=false")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "plan_speed.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
     budget = Budget(max_time=args.max_time)
-    report = {"pairs": args.pairs, "budget_s": args.max_time, "planners": args.planners,
+    report = {"pairs": args.pairs, "budget_s": args.max_time, "planners": args.planners, "overrides": args.set,
               "machine": {"cpu": platform.processor() or platform.machine(), "threads": 1}}
     if not args.skip_oracle:
-        report["oracle"] = oracle_section(args.pairs, budget, args.planners)
+        report["oracle"] = oracle_section(args.pairs, budget, args.planners, args.set)
     if args.checkpoint:
-        report["trained"], agent, env = trained_section(args.checkpoint, args.trained_pairs, budget, args.planners)
+        report["trained"], agent, env = trained_section(args.checkpoint, args.trained_pairs, budget, args.planners, args.set)
         report["trained_checkpoint"] = args.checkpoint
     else:
         env = PointMazeEnv(num_envs=1, seed=0)

@@ -28,26 +28,25 @@ def _np(x) -> np.ndarray:
 def _clear(p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``segments_clear`` on arrays: ``p, q (..., 2)``, the rectangles' corners ``lo, hi (R, 2)``.
 
-    Slab test per axis, laid out ``(R, M)`` with the M segments last: NumPy is slow on short last axes."""
+    Slab test, both axes at once, laid out ``(2, R, M)`` with the M segments last: NumPy is slow on short
+    last axes, and on small batches each operation's fixed cost is what counts."""
     shape = p.shape[:-1] if p.shape == q.shape else np.broadcast_shapes(p.shape[:-1], q.shape[:-1])
     if p.shape != q.shape:
         p, q = np.broadcast_to(p, (*shape, 2)), np.broadcast_to(q, (*shape, 2))
-    p, q = p.reshape(-1, 2), q.reshape(-1, 2)
-    enter = leave = None
-    for axis in (0, 1):
-        a, d = p[:, axis], q[:, axis] - p[:, axis]  # (M,)
-        flat = np.abs(d) < _EPS
-        has_flat = flat.any()
-        safe_d = np.where(flat, 1.0, d) if has_flat else d
-        t1 = (lo[:, axis, None] - a) / safe_d  # (R, M)
-        t2 = (hi[:, axis, None] - a) / safe_d
-        t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
-        if has_flat:  # parallel to this axis: inside the slab for all t, or never
-            inside_slab = (a > lo[:, axis, None] + _EPS) & (a < hi[:, axis, None] - _EPS)
-            t_lo = np.where(flat, np.where(inside_slab, -np.inf, np.inf), t_lo)
-            t_hi = np.where(flat, np.where(inside_slab, np.inf, -np.inf), t_hi)
-        enter = np.maximum(t_lo, 0.0) if enter is None else np.maximum(enter, t_lo)
-        leave = np.minimum(t_hi, 1.0) if leave is None else np.minimum(leave, t_hi)
+    a = p.reshape(-1, 2).T[:, None]  # (2, 1, M)
+    d = q.reshape(-1, 2).T[:, None] - a
+    flat = np.abs(d) < _EPS
+    has_flat = flat.any()
+    safe_d = np.where(flat, 1.0, d) if has_flat else d
+    lo_t, hi_t = lo.T[:, :, None], hi.T[:, :, None]  # (2, R, 1)
+    t1, t2 = (lo_t - a) / safe_d, (hi_t - a) / safe_d  # (2, R, M)
+    t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
+    if has_flat:  # parallel to an axis: inside that slab for all t, or never
+        inside_slab = (a > lo_t + _EPS) & (a < hi_t - _EPS)
+        t_lo = np.where(flat, np.where(inside_slab, -np.inf, np.inf), t_lo)
+        t_hi = np.where(flat, np.where(inside_slab, np.inf, -np.inf), t_hi)
+    enter = np.maximum(np.maximum(t_lo[0], 0.0), t_lo[1])
+    leave = np.minimum(np.minimum(t_hi[0], 1.0), t_hi[1])
     return np.asarray(~((leave - enter) > _EPS).any(0)).reshape(shape)
 
 

@@ -62,7 +62,7 @@ def padded_walls(walls: torch.Tensor) -> torch.Tensor:
 
 def move(
     walls: torch.Tensor, pos: torch.Tensor, delta: torch.Tensor, n_substeps: int, trace: bool = False,
-    blocked: torch.Tensor | None = None,
+    blocked: torch.Tensor | None = None, mostly_free: bool = False,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """Move ``pos (B, 2)`` by ``delta (B, 2)`` in ``n_substeps`` substeps without crossing walls.
 
@@ -74,6 +74,9 @@ def move(
 
     On the CPU the substeps run in NumPy: the same float32 operations, so the same bits, at a
     fraction of torch's cost per operation on the small batches an env step or a planner asks for.
+    ``mostly_free``: the caller expects most moves to hit no wall (the oracle's steps along a path): the rows
+    that hit none are moved at once (``_substeps_np``, the same bits; 3-4x faster where none hits, 1.4x
+    slower where some row hits, as in an env step among walls).
     """
     n_rows, n_cols, n_substeps = *walls.shape, int(n_substeps)
     if blocked is None:
@@ -81,8 +84,28 @@ def move(
     if (pos.device.type != "cpu" or pos.dtype != torch.float32 or delta.dtype != torch.float32
             or pos.requires_grad or delta.requires_grad):
         return _substeps(torch, blocked, pos, delta, n_rows, n_cols, n_substeps, trace)
+    if mostly_free and not trace:
+        return torch.from_numpy(_substeps_np(blocked.numpy(), pos.numpy(), delta.numpy(), n_rows, n_cols, n_substeps))
     out = _substeps(np, blocked.numpy(), pos.numpy(), delta.numpy(), n_rows, n_cols, n_substeps, trace)
     return tuple(torch.from_numpy(x) for x in out) if trace else torch.from_numpy(out)
+
+
+def _substeps_np(blocked, pos, delta, n_rows: int, n_cols: int, n_substeps: int):
+    """``_substeps`` in NumPy, the rows that hit no wall at once: every substep's position is the running sum
+    (``add.accumulate``: the loop's own float32 additions, in its order), and where no axis move of any substep
+    ends in a wall that is the loop's result, bit for bit. The other rows take the loop."""
+    stride = n_cols + 2
+    step = delta / n_substeps
+    path = np.add.accumulate(np.concatenate([pos[None], np.broadcast_to(step, (n_substeps, *step.shape))]), 0)  # (1 + n, B, 2)
+    r_cell = (np.minimum(np.maximum(np.floor(path[..., 0]), -1), n_rows) + 1).astype(np.int64)
+    c_cell = (np.minimum(np.maximum(np.floor(path[..., 1]), -1), n_cols) + 1).astype(np.int64)
+    # substep k moves the row (to cell r[k], the column still at c[k-1]), then the column (r[k], c[k])
+    hit = (blocked[r_cell[1:] * stride + c_cell[:-1]] | blocked[r_cell[1:] * stride + c_cell[1:]]).any(0)
+    out = path[-1]
+    if hit.any():
+        out = out.copy()
+        out[hit] = _substeps(np, blocked, pos[hit], delta[hit], n_rows, n_cols, n_substeps, False)
+    return out
 
 
 def _substeps(xp, blocked, pos, delta, n_rows: int, n_cols: int, n_substeps: int, trace: bool):

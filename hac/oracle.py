@@ -194,4 +194,4 @@ class OracleAgent(HACAgent):
 
 
 def _point_motion(walls: torch.Tensor, n_substeps: int, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-    return move(walls, p, a.clamp(-1.0, 1.0), n_substeps)
+    return move(walls, p, a.clamp(-1.0, 1.0), n_substeps, mostly_free=True)  # (a step along a path: it rarely meets a wall)

@@ -88,20 +88,21 @@ def test_move_slides_along_walls_at_every_substep(pos, delta, end, free_axes):
 
 def test_move_on_the_cpu_runs_in_numpy_with_torchs_bits():
     """On the CPU ``move`` runs its substeps in NumPy: the positions (and traces) are torch's bit for
-    bit, float32, also against walls, on cell edges and from outside the grid."""
+    bit, float32, also against walls, on cell edges and from outside the grid; with long steps (many
+    hit walls, the substep loop) and short ones (most hit none: with ``mostly_free``, the running sum at once)."""
     from envs.grid_maze import _substeps, padded_walls
 
     for rf in (1, 3):
         walls = parse_maze(FOUR_ROOMS, rf)
         blocked, (n_rows, n_cols) = padded_walls(walls), walls.shape
         g = torch.Generator().manual_seed(rf)
-        for B in (1, 9, 500):
+        for B, length in ((1, 3.0), (9, 3.0), (500, 3.0), (500, 0.4), (1, 0.4)):
             p = sample_free(walls, B, g)
             p[: B // 3] = torch.floor(p[: B // 3])  # on cell corners
             p[-1] = torch.tensor([-0.5, float(n_cols) + 0.2])  # outside the grid
-            d = (torch.rand(B, 2, generator=g) * 2 - 1) * 3.0  # long steps: many hit walls
-            for trace in (False, True):
-                got = move(walls, p, d, 10, trace=trace)
+            d = (torch.rand(B, 2, generator=g) * 2 - 1) * length  # long steps: many hit walls
+            for trace, mostly_free in ((False, False), (True, False), (False, True)):
+                got = move(walls, p, d, 10, trace=trace, mostly_free=mostly_free)
                 want = _substeps(torch, blocked, p, d, n_rows, n_cols, 10, trace)
                 for x, y in zip(got, want) if trace else ((got, want),):
                     assert x.dtype == torch.float32 and torch.equal(x, y)
