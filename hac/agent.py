@@ -64,3 +64,13 @@ class HACAgent(nn.Module):
 
     def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
         return self.layers[i].Q(s, g, a, reduce)
+
+    def pi_and_Q(self, parts, reduce: str | None = "mean") -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``(Q_i(s, g, pi_i(s, g)), pi_i(s, g))`` for each ``(i, s, g)`` of ``parts``: what one round of a
+        planner's asks needs, several layers at once. Here one pass per layer in turn; an agent that answers
+        several layers in one call (the oracle: one walk) overrides it."""
+        out = []
+        for i, s, g in parts:
+            a = self.pi(i, s, g)
+            out.append((self.Q(i, s, g, a, reduce), a))
+        return out

@@ -67,20 +67,33 @@ class OracleLayer(nn.Module):
     def pi(self, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         shape, (s2, g2) = self._flat(s[..., :2], g[..., :2])
         sc, gc = s2.cpu(), g2.cpu()
-        if self.index == 0:
-            if self.motion is None:  # no gait to script: zero controls (Q_0 scores the ideal step)
-                return torch.zeros(*shape, self.action_box.dim, device=s.device)
-            # one full step along the path, around a corner rather than stopping at it
-            w, goals = self.geo.walk(sc, gc, self.step, info=True)
-            a = (w - sc).clamp(-1.0, 1.0)
-        else:
-            w, goals = self.geo.walk(sc, gc, self.reach, info=True)
-            a = self.spaces.f_goal_to_subgoal(w)  # a subgoal in V (the identity on the point maze)
+        if self.index == 0 and self.motion is None:  # no gait to script: zero controls (Q_0 scores the ideal step)
+            return torch.zeros(*shape, self.action_box.dim, device=s.device)
+        w, goals = self.geo.walk(sc, gc, self.walk_length, info=True)
+        a = self._action(w, sc)
         out = a.to(s.device).reshape(*shape, a.shape[-1])
         # inference tensors keep no version counter to check: nothing to remember under torch.inference_mode
         plain = not (s.is_inference() or g.is_inference() or out.is_inference())
         self._memo = _Memo(s, g, out, (s._version, g._version, out._version), goals) if plain else None
         return out
+
+    @property
+    def walk_length(self) -> float:
+        """How far along the path (G's units) this layer's policy walks: one step at layer 0, ``reach`` above."""
+        return self.step if self.index == 0 else self.reach
+
+    def _action(self, w: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+        """The action that leads from positions ``s2`` toward ``w``, the walk's end ``walk_length`` along the path:
+        layer 0 one full step (around a corner rather than stopping at it), above a subgoal in V at ``w``."""
+        if self.index == 0:
+            return (w - s2).clamp(-1.0, 1.0)
+        return self.spaces.f_goal_to_subgoal(w)  # (the identity on the point maze)
+
+    def _score(self, d: torch.Tensor, landing: torch.Tensor, g2: torch.Tensor, feasible: torch.Tensor) -> torch.Tensor:
+        """Q from the path length ``d`` left after the action (landing at ``landing``), flat ``(N,)``."""
+        q = -torch.clamp(1.0 + d / self.span, max=float(self.H))
+        q = torch.where(reached(landing, g2, self.threshold), torch.zeros_like(q), q)
+        return torch.where(feasible & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
 
     def _recall(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> _Memo | None:
         """What ``pi(s, g)`` computed, if ``a`` is the very action it returned for these very ``s, g``
@@ -102,7 +115,7 @@ class OracleLayer(nn.Module):
             feasible = torch.from_numpy(memo.goals.joined).to(s.device)
         elif self.index == 0:
             if self.motion is None:
-                landing, goals = self.geo.walk(s2.cpu(), g2.cpu(), self.step, info=True)
+                landing, goals = self.geo.walk(s2.cpu(), g2.cpu(), self.walk_length, info=True)
                 landing, d = landing.to(s.device), self.geo.distance_to(landing, goals).to(s.device)
             else:
                 landing = self.motion(s2.cpu(), a2.cpu()).to(s.device)
@@ -112,10 +125,7 @@ class OracleLayer(nn.Module):
             landing = a2[:, :2]
             to_v, d = self.geo(torch.cat([s2, landing]), torch.cat([landing, g2])).split(len(s2))
             feasible = to_v <= self.reach * (1 + 1e-3) + 1e-3
-        q = -torch.clamp(1.0 + d / self.span, max=float(self.H))
-        q = torch.where(reached(landing, g2, self.threshold), torch.zeros_like(q), q)
-        q = torch.where(feasible & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
-        q = q.reshape(shape)
+        q = self._score(d, landing, g2, feasible).reshape(shape)
         return q.unsqueeze(0) if reduce is None else q
 
 
@@ -191,6 +201,45 @@ class OracleAgent(HACAgent):
                 layer.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(buffer_states, device=states.device),
                                                       batch_size=min(256, buffer_states))
                 layer.buffer.extend(TensorDict({keys.T_STATE: states}, batch_size=[buffer_states]))
+
+    def pi_and_Q(self, parts, reduce: str | None = "mean"):
+        """``HACAgent.pi_and_Q`` in one walk: the rows of every part walk together (each as far as its layer's
+        policy does), and where their actions land is measured to their goals in one visibility test. The
+        values are those of ``pi`` then ``Q``, part by part, bit for bit (``tests/test_oracle.py``)."""
+        if len(parts) < 2:
+            return super().pi_and_Q(parts, reduce)
+        layers = [self.layers[i] for i, _, _ in parts]
+        flat = [layer._flat(s[..., :2], g[..., :2]) for layer, (_, s, g) in zip(layers, parts)]
+        sizes = [len(s2) for _, (s2, _) in flat]
+        s_all = torch.cat([s2.cpu() for _, (s2, _) in flat])
+        g_all = torch.cat([g2.cpu() for _, (_, g2) in flat])
+        length = torch.cat([torch.full((n,), layer.walk_length, dtype=torch.float64) for layer, n in zip(layers, sizes)])
+        w, goals = layers[0].geo.walk(s_all, g_all, length, info=True)
+        rows = torch.cumsum(torch.tensor([0, *sizes]), 0).tolist()
+        acts, landings, feasible = [], [], []
+        for layer, (shape, (s2, _)), (_, s, _), lo, hi in zip(layers, flat, parts, rows, rows[1:]):
+            if layer.index == 0 and layer.motion is None:  # zero controls; Q_0 scores the ideal step, the walk's end
+                acts.append(torch.zeros(*shape, layer.action_box.dim, device=s.device))
+                landings.append(w[lo:hi])
+            else:
+                a = layer._action(w[lo:hi], s_all[lo:hi])
+                acts.append(a.to(s.device).reshape(*shape, a.shape[-1]))
+                a2 = acts[-1].reshape(-1, a.shape[-1])
+                landings.append(layer.motion(s2.cpu(), a2.cpu()) if layer.index == 0 else a2[:, :2].cpu())
+            feasible.append(torch.from_numpy(goals.joined[lo:hi]) if layer.index > 0 else torch.ones(hi - lo, dtype=torch.bool))
+        landing = torch.cat(landings)
+        d = layers[0].geo.distance_to(landing, goals)
+        # every row scored at once, with its own layer's span and goal threshold (the values of OracleLayer._score)
+        span = torch.cat([torch.full((n,), layer.span) for layer, n in zip(layers, sizes)])
+        threshold = torch.cat([layer.threshold.cpu().expand(n, -1) for layer, n in zip(layers, sizes)])
+        q = -torch.clamp(1.0 + d / span, max=float(self.H))
+        q = torch.where(reached(landing, g_all, threshold), torch.zeros_like(q), q)
+        q = torch.where(torch.cat(feasible) & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
+        out = []
+        for (shape, _), (_, s, _), a, lo, hi in zip(flat, parts, acts, rows, rows[1:]):
+            qp = q[lo:hi].to(s.device).reshape(shape)
+            out.append((qp.unsqueeze(0) if reduce is None else qp, a))
+        return out
 
 
 def _point_motion(walls: torch.Tensor, n_substeps: int, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

@@ -90,6 +90,7 @@ class PlanStats:
     q_evals: int = 0  # (state, goal) pairs the critics scored
     pi_evals: int = 0  # (state, goal) pairs the policies were asked
     passes: int = 0  # critic calls (batched passes) those pairs took; a pass answering several queries at once counts for each
+    rounds: int = 0  # HAC-RRT: times the search waited on the networks (one round may ask several layers, each a pass)
     nodes: int = 0  # tree / roadmap size at the end
     iterations: int = 0
 

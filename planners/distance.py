@@ -66,6 +66,21 @@ class LearnedDistance:
             return torch.zeros(0, device=s.device), torch.zeros(0, device=s.device)
         return torch.cat(d), torch.cat(acts)
 
+    @torch.no_grad()
+    def with_actions_layers(self, parts: list[tuple[int, torch.Tensor, torch.Tensor]], count: bool = True):
+        """``with_actions`` for several ``(i, s, g)`` at once, a list of ``(d, a)``: one agent call
+        (``HACAgent.pi_and_Q``: the oracle answers all layers with one walk) when the rows fit one chunk.
+        Counted as one pass per part."""
+        if len(parts) == 1 or sum(s.shape[0] for _, s, _ in parts) > self.chunk or any(s.shape[0] == 0 for _, s, _ in parts):
+            return [self.with_actions(i, s, g, count) for i, s, g in parts]
+        out = self.agent.pi_and_Q(parts, reduce=self.reduce)
+        if count:
+            for _, s, _ in parts:
+                self.stats.q_evals += int(s.shape[0])
+                self.stats.pi_evals += int(s.shape[0])
+                self.stats.passes += 1
+        return [(-q, a) for q, a in out]
+
     def to_many(self, i: int, states: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Distances from every state ``(M, dim S)`` to one goal ``(dim goal_i,)``: ``(M,)``."""
         return self(i, states, goal.expand(states.shape[0], -1))

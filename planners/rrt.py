@@ -68,19 +68,25 @@ class RRTQuery:
     blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
     unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
-    ahead: _Ahead | None = None  # the newest node's score asked with its check (``_check``), until ``_scores`` takes it
+    ahead: dict = field(default_factory=dict)  # (layer, goal) -> {node: (d, a)}: scores asked before they were needed
     dead: set[int] = field(default_factory=set)  # ``lazy``: nodes under an edge that failed its check, never picked again
 
 
-@dataclass
+@dataclass(eq=False)
 class _Ask:
     """What a solve in progress needs: layer ``i``'s distances ``-Q_i(s, g, pi_i(s, g))`` and actions
     ``pi_i(s, g)`` for the pairs ``s (N, dim S)``, ``g (N, dim goal_i)``. The solve's generator yields
-    it and is sent ``(d (N,), a (N, dim a_i))``."""
+    it and is sent ``(d (N,), a (N, dim a_i))``. ``extra``: asks (of any layer) answered in the same
+    round, scores asked before they are needed; each one's answer is left in its ``reply``."""
 
     i: int
     s: torch.Tensor
     g: torch.Tensor
+    extra: tuple[_Ask, ...] = ()
+    reply: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def parts(self) -> tuple[_Ask, ...]:
+        return (self, *self.extra)
 
 
 _CACHED_GOALS = 32  # (layer, goal) score tables kept per query, least recently used dropped
@@ -88,7 +94,7 @@ _CACHED_GOALS = 32  # (layer, goal) score tables kept per query, least recently 
 
 class _Ahead(NamedTuple):
     """A score asked before it is needed: layer ``key[0]``'s distance ``d`` and action ``a`` from tree node
-    ``node`` to the goal ``key[1]`` (a tuple), as ``_scores`` would ask them."""
+    ``node`` to the goal ``key[1]`` (a tuple), as ``_scores`` would ask them (``RRTQuery.ahead``)."""
 
     key: tuple
     node: int
@@ -115,7 +121,7 @@ class HACRRT(Planner):
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
                  support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
                  snap_to_support: bool = False, connect: bool = False, block: bool = False, node_layer: int = 1,
-                 lazy: bool = False):
+                 lazy: bool = False, ask_ahead: bool = False):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -157,6 +163,7 @@ class HACRRT(Planner):
             raise ValueError(f"lazy adds a node without checking it, so there is no rejection to retry: set planner.interp_retries=0 "
                              f"(got {interp_retries}) or planner.lazy=false")
         self.lazy = lazy
+        self.ask_ahead = ask_ahead
         self.node_layer = node_layer
         self._support: torch.Tensor | None = None
         self.ensemble_reduce, self.interp_retries, self.tie_tol = ensemble_reduce, interp_retries, tie_tol
@@ -279,28 +286,24 @@ class HACRRT(Planner):
             st.passes += self.dist.stats.passes - before[2]
             if ask is not None:
                 asks[b] = ask
-                st.q_evals += ask.s.shape[0]
-                st.pi_evals += ask.s.shape[0]
-                st.passes += 1
+                rows = sum(p.s.shape[0] for p in ask.parts())
+                st.q_evals += rows
+                st.pi_evals += rows
+                st.passes += len({p.i for p in ask.parts()})
+                st.rounds += 1
 
         for b in range(B):
             advance(b, None)
         while asks:
             round_asks, asks = asks, {}
-            replies = {}
-            for i in sorted({a.i for a in round_asks.values()}):
-                bs = [b for b, a in round_asks.items() if a.i == i]
-                sizes = [round_asks[b].s.shape[0] for b in bs]
-                t_pass = time.perf_counter()
-                d, a = self.dist.with_actions(i, torch.cat([round_asks[b].s for b in bs]),  # counted per query, at the ask
-                                              torch.cat([round_asks[b].g for b in bs]), count=False)
-                replies.update(zip(bs, zip(d.split(sizes), a.split(sizes))))
-                if B > 1:
-                    share = (time.perf_counter() - t_pass) / len(bs)
-                    for b in bs:
-                        queries[b].clock.spend(share)
-            for b in round_asks:
-                advance(b, replies[b])
+            t_pass = time.perf_counter()
+            replies = self._answer_round(list(round_asks.values()), count=False)  # counted per query, at the ask
+            if B > 1:
+                share = (time.perf_counter() - t_pass) / len(round_asks)
+                for b in round_asks:
+                    queries[b].clock.spend(share)
+            for b, reply in zip(list(round_asks), replies):
+                advance(b, reply)
         plans = []
         for b, q in enumerate(queries):
             before = (self.dist.stats.q_evals, self.dist.stats.pi_evals, self.dist.stats.passes, time.perf_counter())
@@ -323,10 +326,24 @@ class HACRRT(Planner):
         reply = None
         try:
             while True:
-                ask = steps.send(reply)
-                reply = self.dist.with_actions(ask.i, ask.s, ask.g)
+                reply = self._answer_round([steps.send(reply)])[0]
         except StopIteration as stop:
             return stop.value
+
+    def _answer_round(self, asks: list[_Ask], count: bool = True) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """One round: every part of ``asks`` (each ask and its ``extra``) answered, the rows of one layer in one
+        pass and all layers in one agent call (``LearnedDistance.with_actions_layers``). The extras' answers
+        go to their ``reply``; returns each ask's own answer."""
+        parts = [p for a in asks for p in a.parts()]
+        layers = sorted({p.i for p in parts})
+        groups = [[p for p in parts if p.i == i] for i in layers]
+        answers = self.dist.with_actions_layers([(i, torch.cat([p.s for p in grp]), torch.cat([p.g for p in grp]))
+                                                 for i, grp in zip(layers, groups)], count=count)
+        for grp, (d, a) in zip(groups, answers):
+            sizes = [p.s.shape[0] for p in grp]
+            for p, dp, ap in zip(grp, d.split(sizes), a.split(sizes)):
+                p.reply = (dp, ap)
+        return [a.reply for a in asks]
 
     def _search(self, q: RRTQuery):
         """Algorithm 1's loop for one query (a generator of ``_Ask``)."""
@@ -462,6 +479,9 @@ class HACRRT(Planner):
             added += grown
             if pursue and self.block and not grown:
                 blocked.add(j)
+            if (self.block and i == m and grown and not self.lazy  # (lazy: the new node is unchecked, it may die yet)
+                    and bool(reached(agent.achieved(i, q.tree.states[-1]), g, agent.goal_threshold(i)))):
+                break  # the goal just joined the tree (as the new node or by connect): the steps left would add nothing
         return added
 
     def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor, g: torch.Tensor):
@@ -494,8 +514,8 @@ class HACRRT(Planner):
             elif frac * gap > 1e-6:  # (a node already on the subgoal adds nothing)
                 size = len(q.tree)
                 self._add(q, sp.f_subgoal_to_goal(v), j, d)
-                if ahead is not None and len(q.tree) > size:
-                    q.ahead = ahead._replace(node=size)
+                if len(q.tree) > size:
+                    self._keep_ahead(q, ahead, size)
                 yield from self._added(q, size, to_targets)
             return
 
@@ -507,18 +527,39 @@ class HACRRT(Planner):
         step's connect check and tie-break ask of a new node) and toward the join targets (``_targets``:
         the query goal, which joins the tree from the new node when the check passes for it). Returns
         ``(d, ahead, to_targets)``: ahead the new node's ``_Ahead`` (its index still to be set) or None,
-        to_targets its distances to the join targets or None (a generator of ``_Ask``)."""
+        to_targets its distances to the join targets or None (a generator of ``_Ask``).
+
+        ``ask_ahead`` (ours): the same round also asks what the step after a passing check needs, a pass of
+        another layer each: above the node layer, every node toward v by each layer below down to m-1 (the
+        expansion's nearest-node tie-break and connect check); at the node layer, the would-be node toward
+        ``g`` by layer m (the next step's nearest node and its proposal). What a node that joins was asked
+        ahead is kept in ``q.ahead``."""
         m, sp = self.node_layer, self.context.spaces
         if i > m:
-            return float((yield from self._scores(q, i - 1, v)).d[j]), None, None
+            below = [(k, v) for k in range(i - 2, m - 2, -1)] if self.ask_ahead else []
+            return float((yield from self._scores_many(q, [(i - 1, v), *below]))[0].d[j]), None, None
         if not self.connect:
             return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None, None
         g0 = sp.f_goal_to_subgoal(g) if self.context.agent.goal_in_g(m) else g
         targets = self._targets(q)
         w = sp.f_goal_to_state(sp.f_subgoal_to_goal(v))
+        extra = self._asks_ahead(w, g)
         d, a = yield _Ask(m - 1, torch.cat([torch.stack([s, w]), w.expand(len(targets), -1)]),
-                          torch.cat([torch.stack([v, g0]), targets]))
-        return float(d[0]), _Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1]), d[2:]
+                          torch.cat([torch.stack([v, g0]), targets]), extra)
+        return float(d[0]), [_Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1]), *self._aheads(extra)], d[2:]
+
+    def _asks_ahead(self, w: torch.Tensor, g: torch.Tensor) -> tuple[_Ask, ...]:
+        """``ask_ahead``: the would-be node's (state ``w``) score toward the node layer's goal ``g``, by that layer."""
+        return (_Ask(self.node_layer, w.unsqueeze(0), g.unsqueeze(0)),) if self.ask_ahead else ()
+
+    def _aheads(self, extra: tuple[_Ask, ...]) -> list[_Ahead]:
+        """The answered ``_asks_ahead`` as ``_Ahead`` rows (their node still to be set)."""
+        return [_Ahead((x.i, tuple(x.g[0].tolist())), -1, x.reply[0][0], x.reply[1][0]) for x in extra]
+
+    def _keep_ahead(self, q: RRTQuery, ahead: list[_Ahead] | None, node: int) -> None:
+        """The scores asked ahead for a would-be node, now that it joined as ``node``."""
+        for x in ahead or ():
+            q.ahead.setdefault(x.key, {})[node] = (x.d, x.a)
 
     def _targets(self, q: RRTQuery) -> torch.Tensor:
         """What a node that passes the node layer's check is tested against, as layer m-1's goals ``(T, dim)``:
@@ -563,29 +604,46 @@ class HACRRT(Planner):
     # Algorithm 3 ----------------------------------------------------------------------------
     def _scores(self, q: RRTQuery, i: int, g: torch.Tensor):
         """Layer i's distances and proposals from every node to ``g`` (a ``_Scores``), new nodes scored in one ask."""
-        key = (i, tuple(g.tolist()))
-        sc = q.scores.pop(key, None)
-        n = len(q.tree)
-        if sc is None or len(sc.d) < n:
+        return (yield from self._scores_many(q, [(i, g)]))[0]
+
+    def _scores_many(self, q: RRTQuery, wanted: list[tuple[int, torch.Tensor]]):
+        """``_scores`` of several (layer, goal) pairs, the new rows of all in one round (the first pair's ask,
+        the others its ``extra``). Rows asked ahead (``q.ahead``) are not asked again. Returns the ``_Scores``
+        in the order wanted (a generator of ``_Ask``)."""
+        n, todo = len(q.tree), []
+        for i, g in wanted:
+            key = (i, tuple(g.tolist()))
+            sc = q.scores.get(key)
             have = 0 if sc is None else len(sc.d)
-            pre = q.ahead if q.ahead is not None and q.ahead.key == key and have <= q.ahead.node < n else None
-            if pre is None:
-                states = q.tree.states[have:n]
-                d, a = yield _Ask(i, states, g.expand(states.shape[0], -1))
-            else:  # one row asked already, with its node's check: the others in one ask, then all in tree order
-                rows = [c for c in range(have, n) if c != pre.node]
-                d = torch.empty(n - have, device=pre.d.device, dtype=pre.d.dtype)
-                a = torch.empty(n - have, *pre.a.shape, device=pre.a.device, dtype=pre.a.dtype)
-                if rows:
-                    d_rows, a_rows = yield _Ask(i, q.tree.states[rows], g.expand(len(rows), -1))
-                    idx = torch.tensor(rows, device=d.device) - have
-                    d[idx], a[idx] = d_rows, a_rows
-                d[pre.node - have], a[pre.node - have] = pre.d, pre.a
-            sc = _Scores(d, a) if sc is None else _Scores(torch.cat([sc.d, d]), torch.cat([sc.a, a]))
-        q.scores[key] = sc  # most recently used last
-        if len(q.scores) > _CACHED_GOALS:
-            q.scores.pop(next(iter(q.scores)))
-        return sc
+            pre = q.ahead.get(key, {})
+            rows = [c for c in range(have, n) if c not in pre]
+            todo.append((key, sc, have, rows, _Ask(i, q.tree.states[rows], g.expand(len(rows), -1)) if rows else None))
+        asks = [t[4] for t in todo if t[4] is not None]
+        if asks:
+            asks[0].reply = yield _Ask(asks[0].i, asks[0].s, asks[0].g, tuple(asks[1:]))
+        out = []
+        for key, sc, have, rows, ask in todo:
+            if have < n:
+                pre = q.ahead.pop(key, {})  # (rows of nodes scored before are stale: dropped too)
+                if len(rows) == n - have:
+                    d, a = ask.reply
+                else:  # rows asked ahead, with their node's check: the others from this ask, all in tree order
+                    d0, a0 = next(iter(pre.values()))
+                    d = torch.empty(n - have, device=d0.device, dtype=d0.dtype)
+                    a = torch.empty(n - have, *a0.shape, device=a0.device, dtype=a0.dtype)
+                    if rows:
+                        idx = torch.tensor(rows, device=d.device) - have
+                        d[idx], a[idx] = ask.reply
+                    for c in range(have, n):
+                        if c in pre:
+                            d[c - have], a[c - have] = pre[c]
+                sc = _Scores(d, a) if sc is None else _Scores(torch.cat([sc.d, d]), torch.cat([sc.a, a]))
+            q.scores.pop(key, None)
+            q.scores[key] = sc  # most recently used last
+            if len(q.scores) > _CACHED_GOALS:
+                q.scores.pop(next(iter(q.scores)))
+            out.append(sc)
+        return out
 
     def _nearest(self, q: RRTQuery, i: int, g_star: torch.Tensor, blocked: set[int] | None = None):
         """Algorithm 3 on cached scores (``_scores``). ``tie_tol``: nodes within it of the best are

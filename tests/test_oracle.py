@@ -120,3 +120,32 @@ def test_q_of_its_own_action_reuses_the_walk_and_equals_q_computed_afresh(monkey
                     assert bool((fresh[walled] == -agent.H).all())
                 a.add_(0.7)  # changed in place: Q must score the new action
                 assert torch.equal(agent.Q(i, S, gi, a), agent.Q(i, S, gi, a.clone()))
+
+
+def test_several_layers_answered_in_one_walk_give_each_layers_own_values():
+    """``OracleAgent.pi_and_Q`` answers a planner's round of asks of several layers with one walk (each row
+    as far as its layer walks) and one visibility test of the landings: every part's Q and action must be
+    those of ``pi`` then ``Q`` on that layer alone, bit for bit, on the spiral, FourRooms and the ant's four
+    rooms (layer 0 without a gait), with starts and goals in walls, parts of unequal sizes, a layer asked
+    twice and one asked with one goal for every start (broadcast)."""
+    from envs.ant_maze import AntMazeEnv
+    from tests.mazes import HELD_OUT
+
+    worlds = [PointMazeEnv(maze=HELD_OUT["spiral"], num_envs=1, seed=0), PointMazeEnv(resize_factor=1, num_envs=1, seed=0),
+              AntMazeEnv(num_envs=1, cell=3.0, seed=0)]
+    for env in worlds:
+        agent = OracleAgent(env, 3, 5, buffer_states=0)
+        gen = torch.Generator().manual_seed(2)
+        lo, hi = env.from_cells(torch.zeros(2)), env.from_cells(torch.tensor(env.walls.shape, dtype=torch.float32))
+        anywhere = torch.minimum(lo, hi) + torch.rand(60, 2, generator=gen) * (hi - lo).abs()
+        s = agent.spaces.f_goal_to_state(torch.cat([env.sample_free(60, gen), anywhere]))
+        g = torch.cat([anywhere, env.sample_free(60, gen)])
+        v = agent.spaces.f_goal_to_subgoal(g)
+        parts = [(0, s[:7], v[:7]), (1, s[7:50], v[7:50]), (2, s[50:], g[50:]), (0, s[:40], v[40:80]),
+                 (1, s[3:9], v[:1].expand(6, -1))]
+        for reduce in ("mean", None):
+            together = agent.pi_and_Q(parts, reduce)
+            for (i, si, gi), (q, a) in zip(parts, together):
+                a_alone = agent.pi(i, si, gi)
+                assert torch.equal(a, a_alone), (env, i)
+                assert torch.equal(q, agent.Q(i, si, gi, a_alone, reduce)), (env, i)

@@ -14,7 +14,7 @@ from envs.point_maze import PointMazeEnv
 from hac.oracle import OracleAgent
 from planners.base import Budget, PlanningContext, Status
 from planners.distance import LearnedDistance
-from planners.rrt import HACRRT, _Ahead, _Ask
+from planners.rrt import HACRRT, _Ask
 from planners.rrt_connect import HACRRTConnect
 from tests.helpers import make_agent, plane_agent
 from tests.mazes import HELD_OUT
@@ -189,6 +189,30 @@ def test_a_node_that_connect_joins_is_tested_against_the_query_goal_in_one_ask()
     assert len(q.tree) == 3 and q.found == 2 and int(q.tree.parent[2]) == 1 and torch.equal(q.tree.nodes[2], goal)
 
 
+@pytest.mark.parametrize("how", ["connect", "the new node"])
+def test_the_node_layers_expansion_stops_once_its_goal_is_in_the_tree(how):
+    """far_door, the oracle, block on: once layer 1's goal joins the tree (by connect 2 cells along the hall, or,
+    without connect, as the new node itself 4 cells along), the expansion returns with no further ask and no
+    further step (the steps left would only find the goal in the tree). A goal not yet reached keeps it going."""
+    env = PointMazeEnv(maze=HELD_OUT["far_door"], num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    rrt = HACRRT(connect=how == "connect", block=True, tie_tol=0.3, interp_dist=None, random_goal_prob=0.0).setup(
+        PlanningContext(agent, goal_valid=env.is_free))
+    sub = torch.tensor([0.5, 2.5] if how == "connect" else [0.5, 4.5])
+    q = rrt.new_query(torch.tensor([0.5, 0.5]), torch.tensor([4.5, 0.5]), Budget(max_time=None, max_iterations=50),
+                      torch.Generator().manual_seed(0))
+    added, asks = _answer_counting(rrt, rrt._expand(q, 1, sub))
+    assert added == 1 and torch.allclose(q.tree.nodes[-1], sub, atol=1e-4)
+    assert q.clock.iterations == 1  # one step: no second one began
+    # the root's layer-1 score (nearest node and proposal); connect: its layer-0 check of the goal, then the joined
+    # node toward the query goal; without connect: the proposal's check (the proposal lands on the goal)
+    assert asks == ([(1, 1), (0, 1), (0, 1)] if how == "connect" else [(1, 1), (0, 1)]), asks
+    far = torch.tensor([0.5, 10.5])
+    q = rrt.new_query(torch.tensor([0.5, 0.5]), torch.tensor([4.5, 0.5]), Budget(max_time=None, max_iterations=50),
+                      torch.Generator().manual_seed(0))
+    assert rrt.answer(rrt._expand(q, 1, far)) >= 2  # (the hall's far end: more than one node on the way)
+
+
 @pytest.mark.parametrize("tie_tol", [None, 0.3])
 def test_the_score_cache_gives_the_nearest_node_of_a_fresh_pass_as_the_tree_grows(tie_tol):
     torch.manual_seed(0)
@@ -357,32 +381,41 @@ class _CheckAlone(HACRRT):
 def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_plan(maze, name):
     """The node layer's check also scores the would-be node toward the layer's goal (what the next step's
     connect check asks of it), and a check above the node layer is the first pass of the expansion below
-    it: every cached score after a solve equals a fresh pass over the tree, the plans (one query at a
-    time, and 4 in lockstep) are those of a check that asks for nothing more, and they take fewer passes.
-    rrt_coarse: the top layer's nodes, whose goals are in G (the check's goal turned into V)."""
+    it; with ``ask_ahead`` the same round also scores the would-be node at the layers above toward their
+    open expansions' goals, and a check above the node layer scores every node at the layers below too.
+    Every cached score after a solve equals a fresh pass over the tree, the plans (one query at a time,
+    and 4 in lockstep) are those of a check that asks for nothing more, and each step takes fewer rounds
+    of waiting on the networks. rrt_coarse: the top layer's nodes, whose goals are in G (the check's goal
+    turned into V)."""
     env, agent, (starts, goals) = _world(maze)
     cfg = OmegaConf.to_container(_planner_cfg(name).planner)
-    kw = {k: v for k, v in cfg.items() if k not in ("name", "replan", "label")}
+    kw = {k: v for k, v in cfg.items() if k not in ("name", "replan", "label", "ask_ahead")}
     ctx = PlanningContext(agent, goal_valid=env.is_free)
-    ahead, alone = HACRRT(**kw).setup(ctx), _CheckAlone(**kw).setup(ctx)
+    planners = (HACRRT(**kw, ask_ahead=True).setup(ctx), HACRRT(**kw).setup(ctx), _CheckAlone(**kw).setup(ctx))
     dist = LearnedDistance(agent)
-    passes = [0, 0]
+    rounds = [0, 0, 0]
     for s, g in zip(starts, goals):
         plans = [p.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
-                 for p in (ahead, alone)]
-        assert plans[0].status is plans[1].status is Status.EXACT
-        assert torch.equal(plans[0].waypoints, plans[1].waypoints) and plans[0].cost == plans[1].cost
-        passes = [n + p.stats.passes for n, p in zip(passes, plans)]
-        q = ahead.last_query
-        for (i, key), sc in q.scores.items():
-            n = len(sc.d)
-            d, a = dist.with_actions(i, q.tree.states[:n], torch.tensor(key).expand(n, -1))
-            assert torch.equal(sc.d, d) and torch.equal(sc.a, a), (i, key)
+                 for p in planners]
+        for p in plans:
+            assert p.status is Status.EXACT
+            assert torch.equal(p.waypoints, plans[-1].waypoints) and p.cost == plans[-1].cost
+        rounds = [n + p.stats.rounds for n, p in zip(rounds, plans)]
+        for planner in planners[:2]:
+            q = planner.last_query
+            for (i, key), sc in q.scores.items():
+                n = len(sc.d)
+                d, a = dist.with_actions(i, q.tree.states[:n], torch.tensor(key).expand(n, -1))
+                assert torch.equal(sc.d, d) and torch.equal(sc.a, a), (i, key)
     batched = [p.solve_many(starts[:4], goals[:4], budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(1))
-               for p in (ahead, alone)]
-    for x, y in zip(*batched):
-        assert x.status is y.status and torch.equal(x.waypoints, y.waypoints) and x.cost == y.cost
-    assert passes[0] < 0.85 * passes[1] if name == "rrt" else passes[0] <= passes[1], passes  # (coarse: 1-2 iterations, mostly connects)
+               for p in planners]
+    for x, y, z in zip(*batched):
+        assert x.status is y.status is z.status and torch.equal(x.waypoints, z.waypoints) and torch.equal(y.waypoints, z.waypoints)
+        assert x.cost == y.cost == z.cost
+    if name == "rrt":
+        assert rounds[0] < 0.85 * rounds[1] and rounds[1] < 0.85 * rounds[2], rounds
+    else:  # (coarse: 1-2 iterations, mostly connects)
+        assert rounds[0] <= rounds[1] <= rounds[2], rounds
 
 
 def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
@@ -399,7 +432,7 @@ def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
     for p in env.sample_free(3, torch.Generator().manual_seed(4)):
         rrt._add(q, p, 0, 1.0)
     d7, a7 = dist.with_actions(1, q.tree.states[7:8], g[None])
-    q.ahead = _Ahead((1, tuple(g.tolist())), 7, d7[0], a7[0])
+    q.ahead = {(1, tuple(g.tolist())): {7: (d7[0], a7[0])}}
     steps, asked = rrt._scores(q, 1, g), []
     ask = next(steps)
     asked.append(ask.s)
