@@ -5,7 +5,8 @@ RRT-Connect on the true map as the classical reference, in one run.
     pip install ompl   # for the reference column (skipped, and said so, when it is missing)
 
 Per planner (``conf/planner/<name>.yaml`` as shipped) and maze: median / p90 solve time, exact /
-approximate / failed counts, Q and pi evaluations, critic passes and iterations per solve, and the share of the
+approximate / failed counts, Q and pi evaluations, critic passes, rounds (HAC-RRT: the times a solve waited on the
+networks, each round a pass per layer it asks) and iterations per solve, and the share of the
 solve spent inside the agent's ``pi`` / ``Q`` (for the oracle: its geodesic computations). Mazes:
 the held-out test mazes (``tests/mazes.py``, uniform pairs) and FourRooms at resize 1 and 5
 (cross-room pairs). The PRM's roadmap is built once per maze (``prepare``), timed apart. OMPL's
@@ -50,20 +51,24 @@ def planner_cfg(name: str, overrides=()):
 
 
 class AgentTimer:
-    """Wraps an agent's ``pi`` and ``Q`` (instance attributes shadow the methods) to add up the time spent in them."""
+    """Wraps an agent's ``pi``, ``Q`` and ``pi_and_Q`` (instance attributes shadow the methods) to add up the time
+    spent in them (a call inside another, ``pi_and_Q``'s own ``pi``, counted once)."""
 
     def __init__(self, agent):
-        self.agent, self.seconds = agent, 0.0
-        for name in ("pi", "Q"):
+        self.agent, self.seconds, self._depth = agent, 0.0, 0
+        for name in ("pi", "Q", "pi_and_Q"):
             setattr(agent, name, self._timed(getattr(agent, name)))
 
     def _timed(self, f):
         def wrapped(*a, **kw):
             t0 = time.perf_counter()
+            self._depth += 1
             try:
                 return f(*a, **kw)
             finally:
-                self.seconds += time.perf_counter() - t0
+                self._depth -= 1
+                if not self._depth:
+                    self.seconds += time.perf_counter() - t0
         return wrapped
 
 
@@ -74,7 +79,7 @@ def pct(xs, q):
 
 def time_planner(planner, agent, timer, starts, goals, budget):
     build = planner.prepare(torch.Generator().manual_seed(0))  # a roadmap: built once, timed apart from the queries
-    times, inside, q, p, n, it = [], [], [], [], [], []
+    times, inside, q, p, n, rounds, it = [], [], [], [], [], [], []
     status = {"exact": 0, "approximate": 0, "failed": 0}
     for k, (s, g) in enumerate(zip(starts, goals)):
         s_in = agent.spaces.f_goal_to_state(s) if s.shape[-1] != agent.spaces.state.dim else s
@@ -86,11 +91,13 @@ def time_planner(planner, agent, timer, starts, goals, budget):
         q.append(r.stats.q_evals)
         p.append(r.stats.pi_evals)
         n.append(r.stats.passes)
+        rounds.append(r.stats.rounds)
         it.append(r.stats.iterations)
         status[r.status.value] += 1
     out = {"median_ms": 1e3 * statistics.median(times), "p90_ms": 1e3 * pct(times, 0.9), "max_ms": 1e3 * max(times),
            "status": status, "exact_rate": status["exact"] / len(times),
            "q_evals_mean": statistics.mean(q), "pi_evals_mean": statistics.mean(p), "passes_mean": statistics.mean(n),
+           "rounds_mean": statistics.mean(rounds),
            "iterations_median": statistics.median(it),
            "agent_time_share": sum(inside) / max(sum(times), 1e-12)}
     if build:
