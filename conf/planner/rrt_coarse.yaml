@@ -8,3 +8,5 @@ defaults:
   - _self_
 label: rrt_coarse
 node_layer: -1          # the top layer
+ask_ahead: false        # its nodes are the top layer's: the would-be node's score asked ahead saved no round on the oracle's
+                        # mazes (2.5-2.9 rounds a solve either way) and cost 0.2-0.4 passes more
