@@ -7,6 +7,7 @@ With no URI the store is ``sqlite:///<project root>/mlflow.db`` (absolute, works
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -55,6 +56,11 @@ class MlflowTracker:
         self.uri = tracking_uri or default_tracking_uri()
         self.client = open_store(self.uri)
         owner = process_tags()
+        if resume_run_id is not None and not self._has_run(resume_run_id):
+            warnings.warn(f"the run to resume, {resume_run_id}, is not in the MLflow store {self.uri} (the checkpoint was "
+                          "logged to another store, or the run was deleted): the resumed training is logged as a new run, "
+                          "its test-success curve so far restored from the checkpoint", stacklevel=2)
+            resume_run_id = None
         if resume_run_id is not None:
             self.run_id = resume_run_id
             self.client.update_run(resume_run_id, status="RUNNING")
@@ -76,6 +82,17 @@ class MlflowTracker:
         self._metric_cls = mlflow.entities.Metric
         self.flush_every = flush_every
         self.closed_dead = close_dead_runs(self.client, exp_id, keep=self.run_id)
+
+    def _has_run(self, run_id: str) -> bool:
+        from mlflow.exceptions import MlflowException
+
+        try:
+            self.client.get_run(run_id)
+        except MlflowException as e:
+            if e.error_code == "RESOURCE_DOES_NOT_EXIST":
+                return False
+            raise
+        return True
 
     def restore_metric(self, key: str, points: list[tuple[int, float]]) -> int:
         """Log the ``(step, value)`` points of ``key`` that the store lacks (a resumed run's history

@@ -150,3 +150,23 @@ def test_a_resume_logs_the_checkpointed_curve_points_the_store_lacks(tmp_path):
     assert sorted((m.step, round(m.value, 3)) for m in hist) == [(0, 0.1), (1000, 0.4), (2000, 0.6)]
     assert resumed.restore_metric("test/success", [(0, 0.1), (1000, 0.4)]) == 0  # nothing twice
     resumed.close()
+
+
+def test_a_resume_whose_run_is_not_in_the_store_starts_a_new_run_with_the_checkpointed_curve(tmp_path):
+    """A checkpoint's MLflow run that this store lacks (the checkpoint was logged to another store's
+    ``mlflow.db``): resuming warns and logs to a new run, which gets the curve points from the checkpoint,
+    instead of failing with MLflow's "Run ... not found"."""
+    from analysis.tracking import MlflowTracker
+
+    elsewhere = MlflowTracker("exp", {}, tracking_uri=f"sqlite:///{tmp_path / 'other.db'}")
+    elsewhere.close()
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    with pytest.warns(UserWarning, match="not in the MLflow store"):
+        resumed = MlflowTracker("exp", {"a": 1}, tracking_uri=uri, resume_run_id=elsewhere.run_id, run_name="r")
+    assert resumed.run_id != elsewhere.run_id
+    assert resumed.restore_metric("test/success", [(0, 0.1), (1000, 0.4)]) == 2
+    resumed.close()
+    run = MlflowClient(uri).get_run(resumed.run_id)
+    assert run.info.status == "FINISHED" and run.info.run_name == "r" and run.data.params["a"] == "1"
+    hist = MlflowClient(uri).get_metric_history(resumed.run_id, "test/success")
+    assert sorted((m.step, round(m.value, 3)) for m in hist) == [(0, 0.1), (1000, 0.4)]
