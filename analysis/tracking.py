@@ -87,12 +87,12 @@ class MlflowTracker:
         from mlflow.exceptions import MlflowException
 
         try:
-            self.client.get_run(run_id)
+            run = self.client.get_run(run_id)
         except MlflowException as e:
             if e.error_code == "RESOURCE_DOES_NOT_EXIST":
                 return False
             raise
-        return True
+        return run.info.lifecycle_stage != "deleted"  # (a deleted run still answers get_run)
 
     def restore_metric(self, key: str, points: list[tuple[int, float]]) -> int:
         """Log the ``(step, value)`` points of ``key`` that the store lacks (a resumed run's history

@@ -50,6 +50,14 @@ def planner_cfg(name: str, overrides=()):
         return compose("evaluate", overrides=[f"planner={name}", *overrides]).planner
 
 
+def planner_cfg_with(name: str, overrides=()):
+    """``planner_cfg`` with those of ``overrides`` (``--set``, meant for every planner) whose ``planner.<key>`` this
+    planner's config has: ``planner.ask_ahead=false`` leaves ``prm`` and ``vanilla`` as they are."""
+    base = planner_cfg(name) if overrides else {}
+    keep = [o for o in overrides if not o.startswith("planner.") or o.split("=", 1)[0].split(".")[1] in base]
+    return planner_cfg(name, keep)
+
+
 class AgentTimer:
     """Wraps an agent's ``pi``, ``Q`` and ``pi_and_Q`` (instance attributes shadow the methods) to add up the time
     spent in them (a call inside another, ``pi_and_Q``'s own ``pi``, counted once)."""
@@ -168,7 +176,7 @@ def oracle_section(n_pairs: int, budget: Budget, planners, overrides=()):
         ctx = PlanningContext(agent, goal_valid=env.is_free)
         res = {}
         for p in planners:
-            res[p] = time_planner(make_planner(planner_cfg(p, overrides)).setup(ctx), agent, timer, starts, goals, budget)
+            res[p] = time_planner(make_planner(planner_cfg_with(p, overrides)).setup(ctx), agent, timer, starts, goals, budget)
             print(name, p, json.dumps({k: res[p][k] for k in ("median_ms", "p90_ms", "status", "iterations_median")}), flush=True)
         ref = ompl_rrt_connect(env.walls, starts, goals, float(env.spaces.goal_threshold[0]), budget.max_time or 1.0)
         if ref is not None:
@@ -186,7 +194,7 @@ def trained_section(checkpoint: str, n_pairs: int, budget: Budget, planners, ove
     ctx = PlanningContext(agent, goal_valid=env.is_free)
     res = {}
     for p in planners:
-        res[p] = time_planner(make_planner(planner_cfg(p, overrides)).setup(ctx), agent, timer, starts, goals, budget)
+        res[p] = time_planner(make_planner(planner_cfg_with(p, overrides)).setup(ctx), agent, timer, starts, goals, budget)
         print("trained", p, json.dumps({k: res[p][k] for k in ("median_ms", "p90_ms", "status", "iterations_median")}), flush=True)
     if hasattr(env, "walls"):
         ref = ompl_rrt_connect(env.walls, starts, goals, float(env.spaces.goal_threshold[0]), budget.max_time or 1.0)
@@ -229,7 +237,7 @@ def main() -> None:
     ap.add_argument("--max-time", type=float, default=2.0, help="the wall-time budget of a solve, seconds")
     ap.add_argument("--planners", nargs="+", default=list(PLANNERS), help="conf/planner names")
     ap.add_argument("--skip-oracle", action="store_true")
-    ap.add_argument("--set", nargs="*", default=[], help="config overrides for every planner, e.g. planner.ask_ahead=false")
+    ap.add_argument("--set", nargs="*", default=[], help="overrides for every planner that has the key, e.g. planner.ask_ahead=false")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "plan_speed.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)

@@ -229,15 +229,21 @@ class OracleAgent(HACAgent):
             feasible.append(torch.from_numpy(goals.joined[lo:hi]) if layer.index > 0 else torch.ones(hi - lo, dtype=torch.bool))
         landing = torch.cat(landings)
         d = layers[0].geo.distance_to(landing, goals)
-        # every row scored at once, with its own layer's span and goal threshold (the values of OracleLayer._score)
-        span = torch.cat([torch.full((n,), layer.span) for layer, n in zip(layers, sizes)])
-        threshold = torch.cat([layer.threshold.cpu().expand(n, -1) for layer, n in zip(layers, sizes)])
-        q = -torch.clamp(1.0 + d / span, max=float(self.H))
-        q = torch.where(reached(landing, g_all, threshold), torch.zeros_like(q), q)
-        q = torch.where(torch.cat(feasible) & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
         out = []
-        for (shape, _), (_, s, _), a, lo, hi in zip(flat, parts, acts, rows, rows[1:]):
-            qp = q[lo:hi].to(s.device).reshape(shape)
+        if all(s.device.type == "cpu" for _, s, _ in parts):
+            # every row scored at once, with its own layer's span and goal threshold (OracleLayer._score's values: a
+            # float32 division by a tensor of spans gives the bits of the division by the Python number on the CPU)
+            span = torch.cat([torch.full((n,), layer.span) for layer, n in zip(layers, sizes)])
+            threshold = torch.cat([layer.threshold.cpu().expand(n, -1) for layer, n in zip(layers, sizes)])
+            q = -torch.clamp(1.0 + d / span, max=float(self.H))
+            q = torch.where(reached(landing, g_all, threshold), torch.zeros_like(q), q)
+            q = torch.where(torch.cat(feasible) & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
+            scores = [q[lo:hi] for lo, hi in zip(rows, rows[1:])]
+        else:  # part by part on its device, as Q does (CUDA divides by a Python number as a multiply by its reciprocal)
+            scores = [layer._score(d[lo:hi].to(s.device), landing[lo:hi].to(s.device), g2, ok.to(s.device))
+                      for layer, (_, (_, g2)), (_, s, _), ok, lo, hi in zip(layers, flat, parts, feasible, rows, rows[1:])]
+        for (shape, _), (_, s, _), a, qp in zip(flat, parts, acts, scores):
+            qp = qp.to(s.device).reshape(shape)
             out.append((qp.unsqueeze(0) if reduce is None else qp, a))
         return out
 

@@ -538,7 +538,9 @@ class HACRRT(Planner):
         ahead is kept in ``q.ahead``."""
         m, sp = self.node_layer, self.context.spaces
         if i > m:
-            below = [(k, v) for k in range(i - 2, m - 2, -1)] if self.ask_ahead else []
+            # (what the expansion below reads: every layer's scores for a tie-break, m-1's for connect's check)
+            below = [(k, v) for k in range(i - 2, m - 2, -1)
+                     if self.ask_ahead and (self.tie_tol is not None or (self.connect and k == m - 1 and i - 1 == m))]
             return float((yield from self._scores_many(q, [(i - 1, v), *below]))[0].d[j]), None, None
         if not self.connect:
             return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None, None
@@ -560,8 +562,8 @@ class HACRRT(Planner):
 
     def _keep_ahead(self, q: RRTQuery, ahead: list[_Ahead] | None, node: int) -> None:
         """The scores asked ahead for a would-be node, now that it joined as ``node``."""
-        for x in ahead or ():
-            q.ahead.setdefault(x.key, {})[node] = (x.d, x.a)
+        for x in ahead or ():  # (copies: a view would keep its round's whole answer alive)
+            q.ahead.setdefault(x.key, {})[node] = (x.d.clone(), x.a.clone())
 
     def _targets(self, q: RRTQuery) -> torch.Tensor:
         """What a node that passes the node layer's check is tested against, as layer m-1's goals ``(T, dim)``:

@@ -170,3 +170,17 @@ def test_a_resume_whose_run_is_not_in_the_store_starts_a_new_run_with_the_checkp
     assert run.info.status == "FINISHED" and run.info.run_name == "r" and run.data.params["a"] == "1"
     hist = MlflowClient(uri).get_metric_history(resumed.run_id, "test/success")
     assert sorted((m.step, round(m.value, 3)) for m in hist) == [(0, 0.1), (1000, 0.4)]
+
+
+def test_a_resume_whose_run_was_deleted_starts_a_new_run(tmp_path):
+    """A deleted run still answers MLflow's ``get_run``: resuming into it would log to a run nobody sees."""
+    from analysis.tracking import MlflowTracker
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    old = MlflowTracker("exp", {}, tracking_uri=uri)
+    old.close()
+    MlflowClient(uri).delete_run(old.run_id)
+    with pytest.warns(UserWarning, match="not in the MLflow store"):
+        resumed = MlflowTracker("exp", {}, tracking_uri=uri, resume_run_id=old.run_id)
+    assert resumed.run_id != old.run_id and MlflowClient(uri).get_run(resumed.run_id).info.lifecycle_stage == "active"
+    resumed.close()

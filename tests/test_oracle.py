@@ -1,5 +1,6 @@
 """The oracle agent: its policies follow the shortest path and its Q counts the layer's actions."""
 
+import pytest
 import torch
 
 from envs.geodesic import GeodesicDistance
@@ -149,3 +150,18 @@ def test_several_layers_answered_in_one_walk_give_each_layers_own_values():
                 a_alone = agent.pi(i, si, gi)
                 assert torch.equal(a, a_alone), (env, i)
                 assert torch.equal(q, agent.Q(i, si, gi, a_alone, reduce)), (env, i)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_several_layers_answered_in_one_walk_on_cuda_give_each_layers_own_values():
+    """``pi_and_Q`` with the planners' rows on the GPU: each part scored on its device as ``Q`` scores it (CUDA
+    divides by a Python number as a multiply by its reciprocal, so a CPU score would differ in the last bit)."""
+    env = PointMazeEnv(resize_factor=1, num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=0)
+    gen = torch.Generator().manual_seed(3)
+    s = agent.spaces.f_goal_to_state(env.sample_free(40, gen)).cuda()
+    g = env.sample_free(40, gen).cuda()
+    parts = [(0, s[:5], g[:5]), (1, s[5:20], g[5:20]), (2, s[20:], g[20:])]
+    for (i, si, gi), (q, a) in zip(parts, agent.pi_and_Q(parts)):
+        a_alone = agent.pi(i, si, gi)
+        assert q.device.type == "cuda" and torch.equal(a, a_alone) and torch.equal(q, agent.Q(i, si, gi, a_alone))
