@@ -41,7 +41,7 @@ train:
   stop_success: null         # stop once test success reaches this (e.g. 0.9); null: run to total_steps
   max_wall_time: null        # seconds; stop (with a checkpoint) once training has run this long
   checkpoint_every: 20_000   # env steps; last.pt always at the end, best.pt on a new best
-  save_buffers: false        # also store replay buffers in checkpoints (large)
+  save_buffers: false        # also store the replay buffers' filled rows in checkpoints (ant: ~250 B a transition)
   resume: null               # a checkpoint path or an MLflow run id
   progress: true             # progress bar
 

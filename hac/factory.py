@@ -105,7 +105,7 @@ def agent_from_checkpoint(state: dict, device: str) -> tuple[HACAgent, EnvSpec]:
     agent = make_agent(run_cfg, build_checked(spec, 1, 0).spaces, int(run_cfg.seed))
     agent.load_state_dict(state["agent"])
     for layer, buf in zip(agent.layers, state.get("buffers", [])):
-        layer.buffer.load_state_dict(buf)
+        layer.load_buffer_state(buf)
     return agent.eval(), spec
 
 

@@ -179,3 +179,28 @@ class HACLayer(nn.Module):
     def add(self, transitions: TensorDict) -> None:
         if transitions.numel() > 0:
             self.buffer.extend(transitions)
+
+    # -- the replay buffer in a checkpoint ------------------------------------------------------
+    def buffer_state(self) -> dict:
+        """The replay buffer's ``state_dict`` with only its filled rows: a checkpoint grows with what
+        was collected, not with ``buffer_size`` (an ant's 3 empty 1M-row buffers are 700 MB)."""
+        state = self.buffer.state_dict()
+        rows = self.buffer._storage._storage  # TorchRL's TensorDict of buffer_size rows (None: nothing yet)
+        if rows is not None:  # a clone: saving a view would save all the storage under it
+            state["_storage"]["_storage"] = rows[: state["_storage"]["_len"]].clone().state_dict()
+        return state
+
+    def load_buffer_state(self, state: dict) -> None:
+        """Restore ``buffer_state()`` (or a full TorchRL ``state_dict``) into this layer's empty buffer,
+        back at its full capacity so that writing goes on where it stopped."""
+        if len(self.buffer) or self.buffer._storage.initialized:
+            raise ValueError("load_buffer_state needs an empty buffer: load a checkpoint into a freshly built agent")
+        self.buffer.load_state_dict(state)
+        storage = self.buffer._storage
+        rows, cap = storage._storage, storage.max_size
+        if rows is not None and rows.shape[0] < cap:
+            full = rows.apply(lambda v: v.new_zeros((cap, *v.shape[1:])), batch_size=[cap])
+            full[: rows.shape[0]] = rows
+            storage._storage = full
+        if storage._storage is not None and storage.device not in (None, "auto"):
+            storage._storage = storage._storage.to(storage.device)

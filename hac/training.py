@@ -148,7 +148,7 @@ class Trainer:
             "run_id": self.tracker.run_id,
         }
         if self.schedule.save_buffers:
-            state["buffers"] = [la.buffer.state_dict() for la in layers]
+            state["buffers"] = [la.buffer_state() for la in layers]
         return state
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -164,7 +164,7 @@ class Trainer:
         set_rng_state(self.generators, state["rng"])
         self._resume_rng = state["rng"]  # again once the collector is built (building it draws)
         for la, buf in zip(self.agent.layers, state.get("buffers", [])):
-            la.buffer.load_state_dict(buf)  # this gives the buffer a new generator, from its saved state:
+            la.load_buffer_state(buf)  # this gives the buffer a new generator, from its saved state:
             if la.generator is not None and buf.get("_rng") is not None:  # sample from ours again (the one
                 la.generator.set_state(buf["_rng"][0])                      # the checkpoint's rng holds)
                 la.buffer.set_rng(generator=la.generator)

@@ -1,9 +1,11 @@
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
 
 from analysis.train_run import train_from_config
 from hac.checkpoint import load_checkpoint, save_checkpoint
+from tests.helpers import make_agent
 
 TINY = ["debug=ci", "layers=2", "train.total_steps=1000", "train.num_envs=4", "train.learning_starts=200",
         "train.eval_every=500", "train.checkpoint_every=500", "train.eval_episodes=4", "agent.batch_size=32"]
@@ -78,3 +80,38 @@ def test_resume_round_trip(conf_dir, tmp_path):
 def test_bad_resume_value(conf_dir, tmp_path):
     with pytest.raises(FileNotFoundError, match="no such checkpoint"):
         train_from_config(_cfg(conf_dir, ["train.resume=/no/such/file.pt"]), tmp_path)
+
+
+def _rows(n: int, start: int = 0) -> TensorDict:
+    x = torch.arange(start, start + n, dtype=torch.float32)
+    return TensorDict({"a": x[:, None].expand(n, 3).clone(), ("nested", "flag"): (x % 2 == 0)[:, None]}, [n])
+
+
+def test_a_buffer_saves_only_its_filled_rows_and_resumes_writing_and_sampling_where_it_stopped(tmp_path):
+    """A checkpoint holds ``_len`` rows, not ``buffer_size``; loaded back, the buffer is at full
+    capacity again, writes on at its cursor and samples the same indices as the buffer never saved."""
+    def layer():
+        return make_agent(1, 5).layers[0]  # buffer_size 10_000
+
+    ref, src = layer(), layer()
+    for la in (ref, src):
+        la.generator = torch.Generator().manual_seed(3)
+        la.buffer.set_rng(generator=la.generator)
+        la.add(_rows(7))
+    path = save_checkpoint({"buf": src.buffer_state()}, tmp_path / "b.pt")
+    saved = load_checkpoint(path)["buf"]
+    assert {v.shape[0] for v in saved["_storage"]["_storage"].values()} == {7}  # only the filled rows
+    assert path.stat().st_size < 20_000
+    dst = layer()
+    dst.load_buffer_state(saved)
+    dst.generator = torch.Generator()
+    dst.generator.set_state(saved["_rng"][0])
+    dst.buffer.set_rng(generator=dst.generator)
+    assert dst.buffer._storage._storage.shape[0] == 10_000  # full capacity again
+    for la in (ref, dst):
+        la.add(_rows(5, start=7))
+    assert len(dst.buffer) == len(ref.buffer) == 12
+    assert torch.equal(dst.buffer[:12]["a"], ref.buffer[:12]["a"])
+    assert torch.equal(dst.buffer.sample(64)["a"], ref.buffer.sample(64)["a"])
+    with pytest.raises(ValueError, match="empty buffer"):
+        dst.load_buffer_state(saved)

@@ -47,13 +47,13 @@ def assert_same(a, b, where="state"):
         assert a == b, f"{where}: {a!r} != {b!r}"
 
 
-def filled(buffers: list[dict]) -> list[dict]:
-    """Replay buffer states with only their filled rows (the rest of a storage is uninitialised memory)."""
+def filled_rows(buffers: list[dict]) -> list[int]:
+    """How many rows each saved replay buffer holds (a checkpoint keeps only the filled ones)."""
     out = []
     for buf in buffers:
         st = buf["_storage"]
-        rows = {k: v[: st["_len"]] for k, v in st["_storage"].items()}
-        out.append({**buf, "_storage": {**st, "_storage": rows}})
+        assert {v.shape[0] for v in st["_storage"].values()} == {st["_len"]}
+        out.append(st["_len"])
     return out
 
 
@@ -67,7 +67,7 @@ def test_a_resumed_run_ends_identical_to_the_uninterrupted_run(conf_dir, tmp_pat
     res = train_from_config(_cfg(conf_dir, base, [f"train.total_steps={end}", f"train.resume={part.last_checkpoint}"]),
                             tmp_path / "resumed")
     a, b = load_checkpoint(full.last_checkpoint), load_checkpoint(res.last_checkpoint)
-    a["buffers"], b["buffers"] = filled(a["buffers"]), filled(b["buffers"])
+    assert min(filled_rows(a["buffers"])) > 0 and filled_rows(a["buffers"]) == filled_rows(b["buffers"])
     for key in ("agent", "optim", "rng", "buffers"):
         assert_same(a[key], b[key], key)
     assert a["counters"]["env_steps"] == b["counters"]["env_steps"]
@@ -86,7 +86,7 @@ def test_async_resume_restores_everything_saved(conf_dir, tmp_path):
         now = trainer.state()
     finally:
         trainer.evaluator.close()
-    saved["buffers"], now["buffers"] = filled(saved["buffers"]), filled(now["buffers"])
+    assert min(filled_rows(saved["buffers"])) > 0 and filled_rows(saved["buffers"]) == filled_rows(now["buffers"])
     for key in ("agent", "optim", "counters", "curve", "rng", "buffers"):
         assert_same(saved[key], now[key], key)
     assert trainer.agent.layers[0].buffer._rng is trainer.agent.layers[0].generator  # sampling uses the restored stream
