@@ -91,9 +91,7 @@ class OracleLayer(nn.Module):
 
     def _score(self, d: torch.Tensor, landing: torch.Tensor, g2: torch.Tensor, feasible: torch.Tensor) -> torch.Tensor:
         """Q from the path length ``d`` left after the action (landing at ``landing``), flat ``(N,)``."""
-        q = -torch.clamp(1.0 + d / self.span, max=float(self.H))
-        q = torch.where(reached(landing, g2, self.threshold), torch.zeros_like(q), q)
-        return torch.where(feasible & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
+        return _path_score(d, landing, g2, feasible, self.span, self.threshold, self.H)
 
     def _recall(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> _Memo | None:
         """What ``pi(s, g)`` computed, if ``a`` is the very action it returned for these very ``s, g``
@@ -235,9 +233,7 @@ class OracleAgent(HACAgent):
             # float32 division by a tensor of spans gives the bits of the division by the Python number on the CPU)
             span = torch.cat([torch.full((n,), layer.span) for layer, n in zip(layers, sizes)])
             threshold = torch.cat([layer.threshold.cpu().expand(n, -1) for layer, n in zip(layers, sizes)])
-            q = -torch.clamp(1.0 + d / span, max=float(self.H))
-            q = torch.where(reached(landing, g_all, threshold), torch.zeros_like(q), q)
-            q = torch.where(torch.cat(feasible) & torch.isfinite(d), q, torch.full_like(q, -float(self.H)))
+            q = _path_score(d, landing, g_all, torch.cat(feasible), span, threshold, self.H)
             scores = [q[lo:hi] for lo, hi in zip(rows, rows[1:])]
         else:  # part by part on its device, as Q does (CUDA divides by a Python number as a multiply by its reciprocal)
             scores = [layer._score(d[lo:hi].to(s.device), landing[lo:hi].to(s.device), g2, ok.to(s.device))
@@ -246,6 +242,15 @@ class OracleAgent(HACAgent):
             qp = qp.to(s.device).reshape(shape)
             out.append((qp.unsqueeze(0) if reduce is None else qp, a))
         return out
+
+
+def _path_score(d: torch.Tensor, landing: torch.Tensor, g2: torch.Tensor, feasible: torch.Tensor,
+                span: float | torch.Tensor, threshold: torch.Tensor, H: int) -> torch.Tensor:
+    """Q in [-H, 0] from the path length ``d`` left after an action that lands at ``landing``: ``-(1 + d / span)``,
+    0 where the landing reaches ``g2`` (within ``threshold``), -H where the action is infeasible or no path is left."""
+    q = -torch.clamp(1.0 + d / span, max=float(H))
+    q = torch.where(reached(landing, g2, threshold), torch.zeros_like(q), q)
+    return torch.where(feasible & torch.isfinite(d), q, torch.full_like(q, -float(H)))
 
 
 def _point_motion(walls: torch.Tensor, n_substeps: int, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

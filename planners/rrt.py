@@ -624,7 +624,8 @@ class HACRRT(Planner):
             todo.append((key, sc, have, rows, _Ask(i, q.tree.states[rows], g.expand(len(rows), -1)) if rows else None))
         asks = [t[4] for t in todo if t[4] is not None]
         if asks:
-            asks[0].reply = yield _Ask(asks[0].i, asks[0].s, asks[0].g, tuple(asks[1:]))
+            asks[0].extra = tuple(asks[1:])
+            asks[0].reply = yield asks[0]
         out = []
         for key, sc, have, rows, ask in todo:
             if have < n:
