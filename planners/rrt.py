@@ -71,6 +71,7 @@ class RRTQuery:
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
     unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
     ahead: dict = field(default_factory=dict)  # (layer, goal) -> {node: (d, a)}: scores asked before they were needed
+    joins_ahead: dict = field(default_factory=dict)  # goal -> (targets, d): a would-be connect node's ``_ask_targets``
     dead: set[int] = field(default_factory=set)  # ``lazy``: nodes under an edge that failed its check, never picked again
 
 
@@ -541,7 +542,11 @@ class HACRRT(Planner):
             # (what the expansion below reads: every layer's scores for a tie-break, m-1's for connect's check)
             below = [(k, v) for k in range(i - 2, m - 2, -1)
                      if self.ask_ahead and (self.tie_tol is not None or (self.connect and k == m - 1 and i - 1 == m))]
-            return float((yield from self._scores_many(q, [(i - 1, v), *below]))[0].d[j]), None, None
+            join = self._ask_join_ahead(q, v) if self.ask_ahead and self.connect and i - 1 == m and not self.lazy else None
+            d = float((yield from self._scores_many(q, [(i - 1, v), *below], () if join is None else (join,)))[0].d[j])
+            if join is not None and join.reply is not None:
+                q.joins_ahead[tuple(v.tolist())] = (join.g, join.reply[0])
+            return d, None, None
         if not self.connect:
             return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None, None
         g0 = sp.f_goal_to_subgoal(g) if self.context.agent.goal_in_g(m) else g
@@ -551,6 +556,24 @@ class HACRRT(Planner):
         d, a = yield _Ask(m - 1, torch.cat([torch.stack([s, w]), w.expand(len(targets), -1)]),
                           torch.cat([torch.stack([v, g0]), targets]), extra)
         return float(d[0]), [_Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1]), *self._aheads(extra)], d[2:]
+
+    def _ask_join_ahead(self, q: RRTQuery, v: torch.Tensor) -> _Ask:
+        """``ask_ahead``, the top's check of its subgoal ``v`` (the node layer's goal below): what ``_connect``
+        asks once ``v`` joins the tree, layer m-1's distances from ``v``'s node to the join targets."""
+        sp = self.context.spaces
+        node = v if self.context.agent.goal_in_g(self.node_layer) else sp.f_subgoal_to_goal(v)
+        t = self._targets(q)
+        return _Ask(self.node_layer - 1, sp.f_goal_to_state(node).expand(len(t), -1), t)
+
+    def _joined_ahead(self, q: RRTQuery, g_star: torch.Tensor) -> torch.Tensor | None:
+        """The join targets' distances asked ahead for ``g_star``'s node (``_ask_join_ahead``), if the targets
+        are still those asked for (``rrt_connect``'s goal tree may have grown since); else None."""
+        ahead = q.joins_ahead.pop(tuple(g_star.tolist()), None)
+        if ahead is None:
+            return None
+        t, d = ahead
+        now = self._targets(q)
+        return d if now.shape == t.shape and bool(torch.equal(now, t)) else None
 
     def _asks_ahead(self, w: torch.Tensor, g: torch.Tensor) -> tuple[_Ask, ...]:
         """``ask_ahead``: the would-be node's (state ``w``) score toward the node layer's goal ``g``, by that layer."""
@@ -589,7 +612,11 @@ class HACRRT(Planner):
         node = g_star if self.context.agent.goal_in_g(m) else self.context.spaces.f_subgoal_to_goal(g_star)
         self._add(q, node, j, d)
         joined = len(q.tree) > size
-        to_targets = (yield from self._ask_targets(q)) if joined and q.found < 0 and not self.lazy else None  # (no check asked for it)
+        to_targets = None
+        if joined and q.found < 0 and not self.lazy:  # (no check asked for it; perhaps the top's check did)
+            to_targets = self._joined_ahead(q, g_star)
+            if to_targets is None:
+                to_targets = yield from self._ask_targets(q)
         yield from self._added(q, size, to_targets)
         return joined
 
@@ -610,10 +637,11 @@ class HACRRT(Planner):
         """Layer i's distances and proposals from every node to ``g`` (a ``_Scores``), new nodes scored in one ask."""
         return (yield from self._scores_many(q, [(i, g)]))[0]
 
-    def _scores_many(self, q: RRTQuery, wanted: list[tuple[int, torch.Tensor]]):
+    def _scores_many(self, q: RRTQuery, wanted: list[tuple[int, torch.Tensor]], also: tuple[_Ask, ...] = ()):
         """``_scores`` of several (layer, goal) pairs, the new rows of all in one round (the first pair's ask,
-        the others its ``extra``). Rows asked ahead (``q.ahead``) are not asked again. Returns the ``_Scores``
-        in the order wanted (a generator of ``_Ask``)."""
+        the others its ``extra``). Rows asked ahead (``q.ahead``) are not asked again. ``also``: asks answered
+        in that round if there is one (their ``reply`` stays None if not). Returns the ``_Scores`` in the order
+        wanted (a generator of ``_Ask``)."""
         n, todo = len(q.tree), []
         for i, g in wanted:
             key = (i, tuple(g.tolist()))
@@ -624,7 +652,7 @@ class HACRRT(Planner):
             todo.append((key, sc, have, rows, _Ask(i, q.tree.states[rows], g.expand(len(rows), -1)) if rows else None))
         asks = [t[4] for t in todo if t[4] is not None]
         if asks:
-            asks[0].extra = tuple(asks[1:])
+            asks[0].extra = (*asks[1:], *also)
             asks[0].reply = yield asks[0]
         out = []
         for key, sc, have, rows, ask in todo:

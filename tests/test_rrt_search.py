@@ -383,6 +383,7 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
     connect check asks of it), and a check above the node layer is the first pass of the expansion below
     it; with ``ask_ahead`` the same round also scores the would-be node at the layers above toward their
     open expansions' goals, and a check above the node layer scores every node at the layers below too.
+    The top's check also asks what connect needs once its subgoal joins (the join targets from its node).
     Every cached score after a solve equals a fresh pass over the tree, the plans (one query at a time,
     and 4 in lockstep) are those of a check that asks for nothing more, and each step takes fewer rounds
     of waiting on the networks. rrt_coarse: the top layer's nodes, whose goals are in G (the check's goal
@@ -393,7 +394,12 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
     ctx = PlanningContext(agent, goal_valid=env.is_free)
     planners = (HACRRT(**kw, ask_ahead=True).setup(ctx), HACRRT(**kw).setup(ctx), _CheckAlone(**kw).setup(ctx))
     dist = LearnedDistance(agent)
-    rounds = [0, 0, 0]
+    rounds, joins = [0, 0, 0], [0, 0]  # joins: the rounds a connect node spends on its targets
+    for k, planner in enumerate(planners[:2]):
+        def counted(q, ask=planner._ask_targets, k=k):
+            joins[k] += 1
+            return (yield from ask(q))
+        planner._ask_targets = counted
     for s, g in zip(starts, goals):
         plans = [p.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
                  for p in planners]
@@ -414,7 +420,8 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
         assert x.cost == y.cost == z.cost
     if name == "rrt":
         assert rounds[0] < 0.85 * rounds[1] and rounds[1] < 0.85 * rounds[2], rounds
-    else:  # (coarse: 1-2 iterations, mostly connects)
+        assert joins[0] < 0.7 * joins[1], joins  # the top's check asked them for its subgoal's node
+    else:  # (coarse: 1-2 iterations, mostly connects; no layer above its nodes)
         assert rounds[0] <= rounds[1] <= rounds[2], rounds
 
 
