@@ -31,7 +31,7 @@ def main(cfg: DictConfig) -> float:
     if report is None:  # a failed job of a multirun (its run is marked FAILED; the sweep goes on)
         return float("nan")
     s = report["summary"]
-    print(f"{report['planner']}: success {s['success_rate']:.2f} [{s['success_ci95_low']:.2f}, {s['success_ci95_high']:.2f}]"
+    print(f"{report['label']}: success {s['success_rate']:.2f} [{s['success_ci95_low']:.2f}, {s['success_ci95_high']:.2f}]"
           f"  plan time median {s['plan_time_median_s'] * 1e3:.1f} ms  path/geodesic {s['path_length_ratio_median']:.2f}")
     return s["success_rate"]
 
