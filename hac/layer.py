@@ -185,9 +185,9 @@ class HACLayer(nn.Module):
         """The replay buffer's ``state_dict`` with only its filled rows: a checkpoint grows with what
         was collected, not with ``buffer_size`` (an ant's 3 empty 1M-row buffers are 700 MB)."""
         state = self.buffer.state_dict()
-        rows = self.buffer._storage._storage  # TorchRL's TensorDict of buffer_size rows (None: nothing yet)
-        if rows is not None:  # a clone: saving a view would save all the storage under it
-            state["_storage"]["_storage"] = rows[: state["_storage"]["_len"]].clone().state_dict()
+        rows, n = self.buffer._storage._storage, state["_storage"]["_len"]  # TorchRL's rows (None: nothing yet)
+        if self.buffer._storage.initialized and rows is not None and n < rows.shape[0]:
+            state["_storage"]["_storage"] = rows[:n].clone().state_dict()  # a clone: a view saves all the storage under it
         return state
 
     def load_buffer_state(self, state: dict) -> None:
@@ -195,12 +195,17 @@ class HACLayer(nn.Module):
         back at its full capacity so that writing goes on where it stopped."""
         if len(self.buffer) or self.buffer._storage.initialized:
             raise ValueError("load_buffer_state needs an empty buffer: load a checkpoint into a freshly built agent")
+        storage, n = self.buffer._storage, state["_storage"]["_len"]
+        if n > storage.max_size:
+            raise ValueError(f"the saved replay buffer of layer {self.index} holds {n} transitions, more than its "
+                             f"buffer_size {storage.max_size}: resume with agent.buffer_size >= {n}")
         self.buffer.load_state_dict(state)
-        storage = self.buffer._storage
         rows, cap = storage._storage, storage.max_size
-        if rows is not None and rows.shape[0] < cap:
-            full = rows.apply(lambda v: v.new_zeros((cap, *v.shape[1:])), batch_size=[cap])
+        if not storage.initialized:  # saved before its first write: the first extend sets the storage up
+            return
+        if rows.shape[0] < cap:  # (rows past the saved ones are never read: uninitialised, as TorchRL's own)
+            full = rows.apply(lambda v: v.new_empty((cap, *v.shape[1:])), batch_size=[cap])
             full[: rows.shape[0]] = rows
-            storage._storage = full
-        if storage._storage is not None and storage.device not in (None, "auto"):
-            storage._storage = storage._storage.to(storage.device)
+            storage._storage = rows = full
+        if storage.device not in (None, "auto"):
+            storage._storage = rows.to(storage.device)

@@ -71,7 +71,7 @@ class RRTQuery:
     rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
     unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
     ahead: dict = field(default_factory=dict)  # (layer, goal) -> {node: (d, a)}: scores asked before they were needed
-    joins_ahead: dict = field(default_factory=dict)  # goal -> (targets, d): a would-be connect node's ``_ask_targets``
+    joins_ahead: dict = field(default_factory=dict)  # subgoal -> (targets, d): its would-be connect node's ``_ask_targets``
     dead: set[int] = field(default_factory=set)  # ``lazy``: nodes under an edge that failed its check, never picked again
 
 
@@ -530,7 +530,9 @@ class HACRRT(Planner):
         step's connect check and tie-break ask of a new node) and toward the join targets (``_targets``:
         the query goal, which joins the tree from the new node when the check passes for it). Returns
         ``(d, ahead, to_targets)``: ahead the new node's ``_Ahead`` (its index still to be set) or None,
-        to_targets its distances to the join targets or None (a generator of ``_Ask``).
+        to_targets its distances to the join targets or None (a generator of ``_Ask``). At layer m+1 with
+        ``ask_ahead`` and ``connect``, the round also asks what ``_connect`` needs once v itself joins the
+        tree (``_ask_join_ahead``).
 
         ``ask_ahead`` (ours): the same round also asks what the step after a passing check needs, a pass of
         another layer each: above the node layer, every node toward v by each layer below down to m-1 (the
@@ -544,8 +546,8 @@ class HACRRT(Planner):
                      if self.ask_ahead and (self.tie_tol is not None or (self.connect and k == m - 1 and i - 1 == m))]
             join = self._ask_join_ahead(q, v) if self.ask_ahead and self.connect and i - 1 == m and not self.lazy else None
             d = float((yield from self._scores_many(q, [(i - 1, v), *below], () if join is None else (join,)))[0].d[j])
-            if join is not None and join.reply is not None:
-                q.joins_ahead[tuple(v.tolist())] = (join.g, join.reply[0])
+            if join is not None and join.reply is not None:  # (only the latest check's subgoal can join next; a copy:
+                q.joins_ahead = {tuple(v.tolist()): (join.g, join.reply[0].clone())}  # a view keeps the round alive)
             return d, None, None
         if not self.connect:
             return float((yield _Ask(m - 1, s.unsqueeze(0), v.unsqueeze(0)))[0][0]), None, None
@@ -558,7 +560,7 @@ class HACRRT(Planner):
         return float(d[0]), [_Ahead((m - 1, tuple(g0.tolist())), -1, d[1], a[1]), *self._aheads(extra)], d[2:]
 
     def _ask_join_ahead(self, q: RRTQuery, v: torch.Tensor) -> _Ask:
-        """``ask_ahead``, the top's check of its subgoal ``v`` (the node layer's goal below): what ``_connect``
+        """``ask_ahead``, layer m+1's check of its subgoal ``v`` (the node layer's goal below): what ``_connect``
         asks once ``v`` joins the tree, layer m-1's distances from ``v``'s node to the join targets."""
         sp = self.context.spaces
         node = v if self.context.agent.goal_in_g(self.node_layer) else sp.f_subgoal_to_goal(v)

@@ -87,7 +87,8 @@ def _rows(n: int, start: int = 0) -> TensorDict:
     return TensorDict({"a": x[:, None].expand(n, 3).clone(), ("nested", "flag"): (x % 2 == 0)[:, None]}, [n])
 
 
-def test_a_buffer_saves_only_its_filled_rows_and_resumes_writing_and_sampling_where_it_stopped(tmp_path):
+@pytest.mark.parametrize("filled", [7, 0, 10_013])  # part-filled; never written; full and wrapped around
+def test_a_buffer_saves_only_its_filled_rows_and_resumes_writing_and_sampling_where_it_stopped(tmp_path, filled):
     """A checkpoint holds ``_len`` rows, not ``buffer_size``; loaded back, the buffer is at full
     capacity again, writes on at its cursor and samples the same indices as the buffer never saved."""
     def layer():
@@ -97,21 +98,39 @@ def test_a_buffer_saves_only_its_filled_rows_and_resumes_writing_and_sampling_wh
     for la in (ref, src):
         la.generator = torch.Generator().manual_seed(3)
         la.buffer.set_rng(generator=la.generator)
-        la.add(_rows(7))
+        if filled:
+            la.add(_rows(filled))
     path = save_checkpoint({"buf": src.buffer_state()}, tmp_path / "b.pt")
     saved = load_checkpoint(path)["buf"]
-    assert {v.shape[0] for v in saved["_storage"]["_storage"].values()} == {7}  # only the filled rows
-    assert path.stat().st_size < 20_000
+    kept = min(filled, 10_000)
+    assert {v.shape[0] for v in saved["_storage"]["_storage"].values()} <= {kept}  # only the filled rows
+    if filled < 10_000:
+        assert path.stat().st_size < 20_000
     dst = layer()
     dst.load_buffer_state(saved)
     dst.generator = torch.Generator()
     dst.generator.set_state(saved["_rng"][0])
     dst.buffer.set_rng(generator=dst.generator)
-    assert dst.buffer._storage._storage.shape[0] == 10_000  # full capacity again
     for la in (ref, dst):
-        la.add(_rows(5, start=7))
-    assert len(dst.buffer) == len(ref.buffer) == 12
-    assert torch.equal(dst.buffer[:12]["a"], ref.buffer[:12]["a"])
+        la.add(_rows(5, start=filled))
+    assert dst.buffer._storage._storage.shape[0] == 10_000  # full capacity again
+    n = min(filled + 5, 10_000)
+    assert len(dst.buffer) == len(ref.buffer) == n
+    assert torch.equal(dst.buffer[:n]["a"], ref.buffer[:n]["a"])
+    assert torch.equal(dst.buffer[:n]["nested", "flag"], ref.buffer[:n]["nested", "flag"])
     assert torch.equal(dst.buffer.sample(64)["a"], ref.buffer.sample(64)["a"])
     with pytest.raises(ValueError, match="empty buffer"):
         dst.load_buffer_state(saved)
+
+
+def test_a_saved_buffer_larger_than_buffer_size_gets_a_clear_error():
+    from envs.point_maze import PointMazeEnv
+    from hac.layer import HACLayer
+    from hac.loss import LossConfig
+
+    sp = PointMazeEnv(num_envs=1, seed=0).spaces
+    src = HACLayer(0, sp.state, sp.goal, sp.action, 5, LossConfig(), buffer_size=100)
+    src.add(_rows(50))
+    dst = HACLayer(0, sp.state, sp.goal, sp.action, 5, LossConfig(), buffer_size=20)
+    with pytest.raises(ValueError, match="holds 50 transitions, more than its buffer_size 20: resume with agent.buffer_size >= 50"):
+        dst.load_buffer_state(src.buffer_state())
