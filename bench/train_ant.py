@@ -69,7 +69,8 @@ def fresh_test(path: Path, n: int, seed: int) -> dict:
     starts, goals = make_test_pairs(env.base_env.sample_pairs, n, seed)
     res = run_test_episodes(policy, env, starts, goals, spec.env.max_steps)
     return {"checkpoint": str(path), "env_steps": state["counters"]["env_steps"], "pairs": n, "pair_seed": seed,
-            "success": res.success_rate, "steps_mean": float(res.steps.float().mean())}
+            "success": res.success_rate, "steps_mean": float(res.steps.float().mean()),
+            "failed": None if res.failed is None else float(res.failed.float().mean())}
 
 
 def main() -> None:

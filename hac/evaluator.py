@@ -16,6 +16,8 @@ class EvalResult(NamedTuple):
     success: torch.Tensor  # (N,) bool, goal reached within the episode's limit
     steps: torch.Tensor  # (N,) steps taken (the limit where the goal was missed)
     trajectory: torch.Tensor | None = None  # (T + 1, record, dim S) states of the first ``record`` episodes
+    failed: torch.Tensor | None = None  # (N,) bool, the episode ended in the env's failure (an ant that flipped);
+                                        # None: the env has no failures
 
 
 def make_test_pairs(sample_pairs, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -39,6 +41,7 @@ def run_test_episodes(policy: HierarchicalPolicy, env, starts: torch.Tensor, goa
         success = torch.zeros(n, dtype=torch.bool, device=env.device)
         done = torch.zeros(n, dtype=torch.bool, device=env.device)
         steps = torch.full((n,), max_steps, dtype=torch.long, device=env.device)
+        failed = None
         states = [td.get(keys.OBS)[:record].cpu()] if record else []
         for t in range(max_steps):
             td = env.step(policy(td))
@@ -48,12 +51,15 @@ def run_test_episodes(policy: HierarchicalPolicy, env, starts: torch.Tensor, goa
             term = td.get((keys.NEXT, keys.TERMINATED)).reshape(n) & ~done
             success |= term
             steps = torch.where(term, t + 1, steps)
+            fail = td.get((keys.NEXT, keys.FAILED), None)
+            if fail is not None:
+                failed = (torch.zeros_like(done) if failed is None else failed) | (fail.reshape(n) & ~done)
             done |= td.get((keys.NEXT, keys.DONE)).reshape(n)
             if bool(done.all()):
                 break
             td = step_mdp(td)
         return EvalResult(float(success.float().mean()), success.cpu(), steps.cpu(),
-                          torch.stack(states) if record else None)
+                          torch.stack(states) if record else None, None if failed is None else failed.cpu())
     finally:
         policy.explore = was_exploring
 

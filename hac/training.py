@@ -200,7 +200,10 @@ class Trainer:
     def _record(self, step: int, res, weights: dict | None) -> float:
         point = CurvePoint(step, self.wall_time, res.success_rate)
         self.curve.append(point)
-        self.tracker.log_metrics({"test/success": res.success_rate, "test/steps_mean": float(res.steps.float().mean())}, step)
+        metrics = {"test/success": res.success_rate, "test/steps_mean": float(res.steps.float().mean())}
+        if res.failed is not None:  # (an env with failures: the share of test episodes that ended in one, e.g. flipped ants)
+            metrics["test/failed"] = float(res.failed.float().mean())
+        self.tracker.log_metrics(metrics, step)
         if self.viz is not None:
             self.viz.on_eval(step, self.agent, self.tracker, res.success_rate, res, self.tests.goals)
         if res.success_rate > self.best_success:

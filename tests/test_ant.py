@@ -135,6 +135,28 @@ def test_fail_up_ends_a_tilted_ant_as_failed():
         AntMazeEnv(num_envs=1, fail_height=0.3)
 
 
+@pytest.mark.parametrize("fail_up", [0.0, 0.9999])
+def test_test_episodes_count_the_ones_that_ended_in_a_failure(conf_dir, fail_up):
+    """``EvalResult.failed``: the test episodes that ended in the env's failure (the trainer logs their share as
+    ``test/failed``). An untrained hierarchy's first actions tilt every ant a little: with ``fail_up`` 0.9999
+    each episode fails within the 5 actions and none reaches its goal; upright ones (``fail_up`` 0) never fail."""
+    from hac.evaluator import make_test_pairs, run_test_episodes
+    from hac.factory import make_agent, make_env, make_policy
+    from hac.specs import with_policy_state
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant", "layers=2", "debug=ci", "env.max_steps=5", f"env.fail_up={fail_up}"])
+    env = make_env(cfg, 3, 0, test=True)
+    starts, goals = make_test_pairs(env.sample_pairs, 3, 1)
+    policy = make_policy(cfg, make_agent(cfg, env.spaces, 0), 0)
+    res = run_test_episodes(policy, with_policy_state(env, policy), starts, goals, 5)
+    assert res.failed is not None and res.failed.shape == (3,)
+    if fail_up:
+        assert res.failed.all() and not res.success.any()
+    else:
+        assert not res.failed.any()
+
+
 def test_room_pairs_start_and_goal_in_different_rooms(env):
     starts, goals = env.sample_pairs(400, torch.Generator().manual_seed(1))
     room = lambda xy: env.rooms[tuple(env.xy_to_cell(xy).floor().long().T)]  # noqa: E731

@@ -119,6 +119,7 @@ def test_async_evaluator_gives_the_inline_result_for_the_weights_submitted(conf_
         assert [tag for tag, _ in got] == ["a", "b"] and evaluator.pending == 0
         for tag, res in got:
             assert torch.equal(res.steps, expected[tag].steps) and torch.equal(res.success, expected[tag].success)
+            assert res.failed is None and expected[tag].failed is None  # (the point maze has no failures)
             torch.testing.assert_close(res.trajectory, expected[tag].trajectory)
         assert not torch.equal(got[0][1].trajectory, got[1][1].trajectory)
     finally:
