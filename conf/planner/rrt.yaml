@@ -35,6 +35,7 @@ support_points: 20_000  # buffer states kept for the test (evenly strided)
 snap_to_support: false  # ours: each waypoint but the goal moved onto the nearest of those buffer states (needs support_radius)
 ask_ahead: true         # ours: the round that checks a would-be node also asks its layer-1 score toward layer 1's goal (the
                         # next step's nearest node and proposal), and the top's check asks layer 0 toward its subgoal too
-                        # (the expansion's tie-break and connect): fewer rounds of waiting on the networks, the oracle's plans unchanged
+                        # (the expansion's tie-break and connect) and from its subgoal to the query goal (what connect asks once the
+                        # subgoal joins): fewer rounds of waiting on the networks, the oracle's plans unchanged
 lazy: false            # ours: a node joins the tree unchecked; the edges of a found path are checked in one pass, and a
                         # failing edge kills its node and all below it before the search goes on (OMPL's LazyRRT)
