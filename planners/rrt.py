@@ -562,10 +562,7 @@ class HACRRT(Planner):
     def _ask_join_ahead(self, q: RRTQuery, v: torch.Tensor) -> _Ask:
         """``ask_ahead``, layer m+1's check of its subgoal ``v`` (the node layer's goal below): what ``_connect``
         asks once ``v`` joins the tree, layer m-1's distances from ``v``'s node to the join targets."""
-        sp = self.context.spaces
-        node = v if self.context.agent.goal_in_g(self.node_layer) else sp.f_subgoal_to_goal(v)
-        t = self._targets(q)
-        return _Ask(self.node_layer - 1, sp.f_goal_to_state(node).expand(len(t), -1), t)
+        return self._targets_ask(q, self.context.spaces.f_goal_to_state(self._join_node(v)))
 
     def _joined_ahead(self, q: RRTQuery, g_star: torch.Tensor) -> torch.Tensor | None:
         """The join targets' distances asked ahead for ``g_star``'s node (``_ask_join_ahead``), if the targets
@@ -597,9 +594,17 @@ class HACRRT(Planner):
 
     def _ask_targets(self, q: RRTQuery):
         """Layer m-1's distances ``(T,)`` from the newest node to ``_targets``, in one ask (a generator of ``_Ask``)."""
-        t = self._targets(q)
-        d, _ = yield _Ask(self.node_layer - 1, q.tree.states[-1:].expand(len(t), -1), t)
+        d, _ = yield self._targets_ask(q, q.tree.states[-1])
         return d
+
+    def _targets_ask(self, q: RRTQuery, state: torch.Tensor) -> _Ask:
+        """Layer m-1 from ``state (dim S)`` to every one of ``_targets``."""
+        t = self._targets(q)
+        return _Ask(self.node_layer - 1, state.expand(len(t), -1), t)
+
+    def _join_node(self, g_star: torch.Tensor) -> torch.Tensor:
+        """The node (in G) that the node layer's goal ``g_star`` becomes when ``connect`` joins it to the tree."""
+        return g_star if self.context.agent.goal_in_g(self.node_layer) else self.context.spaces.f_subgoal_to_goal(g_star)
 
     def _connect(self, q: RRTQuery, j: int, s: torch.Tensor, g_star: torch.Tensor):
         """``connect`` (ours; the seed's code adds a target the layer below deems close): the node
@@ -611,8 +616,7 @@ class HACRRT(Planner):
         if d >= self.thresholds[m - 1]:
             return False
         size = len(q.tree)
-        node = g_star if self.context.agent.goal_in_g(m) else self.context.spaces.f_subgoal_to_goal(g_star)
-        self._add(q, node, j, d)
+        self._add(q, self._join_node(g_star), j, d)
         joined = len(q.tree) > size
         to_targets = None
         if joined and q.found < 0 and not self.lazy:  # (no check asked for it; perhaps the top's check did)
