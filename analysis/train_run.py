@@ -114,7 +114,8 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
         evaluator = make_evaluator(cfg, starts, goals, getattr(viz, "test_episodes", 0) if viz is not None else 0)
         schedule = Schedule(total_steps=t.total_steps, learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg),
                             eval_every=t.eval_every, checkpoint_every=t.checkpoint_every, stop_success=t.stop_success,
-                            max_wall_time=t.max_wall_time, stacked_updates=t.stacked_updates, save_buffers=t.save_buffers)
+                            max_wall_time=t.max_wall_time, stacked_updates=t.stacked_updates, save_buffers=t.save_buffers,
+                            update_threads=int(t.get("update_threads", 1)))
         tests = TestRuns(with_policy_state(eval_env_base, policy), starts, goals, limit, evaluator)
         trainer = Trainer(
             agent=agent, policy=policy, make_collector=make_collector_factory(cfg, env, policy, frames_per_batch),

@@ -196,6 +196,8 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     _require(t.num_envs % w == 0, f"train.num_envs ({t.num_envs}) must be a multiple of train.collector_workers ({w})")
     _require(t.evaluator in ("inline", "async"), f"train.evaluator must be inline or async, got {t.evaluator!r}")
     _require(isinstance(t.stacked_updates, bool), f"train.stacked_updates must be true or false, got {t.stacked_updates!r}")
+    n = t.get("update_threads", 1)
+    _require(_is_int(n) and n >= 1, f"train.update_threads must be an integer >= 1, got {n!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
 
 

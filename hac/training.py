@@ -6,6 +6,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -72,7 +73,10 @@ class Schedule:
     ``updates_per_batch[i]``: layer i's gradient steps after each collected batch, once
     ``learning_starts`` env steps are in; ``stacked_updates``: all layers at once where they allow
     (``hac.stacked``); the run stops at ``total_steps``, at ``stop_success`` test success or after
-    ``max_wall_time`` seconds, whichever comes first."""
+    ``max_wall_time`` seconds, whichever comes first. ``update_threads`` > 1: where the layers update one by
+    one (not stacked), that many Python threads update different layers at once (torch runs each one's
+    operations on its own core; each layer's updates stay in order on its own batches, networks and
+    generators, so the results are those of one thread, bit for bit)."""
 
     total_steps: int
     learning_starts: int
@@ -83,6 +87,11 @@ class Schedule:
     max_wall_time: float | None = None
     stacked_updates: bool = True
     save_buffers: bool = False
+    update_threads: int = 1
+
+    def __post_init__(self):
+        if self.update_threads < 1:
+            raise ValueError(f"train.update_threads must be >= 1, got {self.update_threads}")
 
 
 @dataclass
@@ -129,6 +138,7 @@ class Trainer:
         self._resume_rng: dict[str, torch.Tensor] | None = None
         self._success, self._t_last = float("nan"), 0.0
         self._stacked: StackedUpdate | None = None  # built at the first stacked update
+        self._pool: ThreadPoolExecutor | None = None  # schedule.update_threads > 1: built at the first update
 
     @property
     def evaluator(self):
@@ -227,17 +237,15 @@ class Trainer:
             means = {name: torch.stack([st[name] for st in steps if name in st]).mean(0).tolist()
                      for name in steps[0]} if steps else {}  # name -> one mean per layer
             return {f"layer{la.index}/{name}": m[la.index] for name, m in means.items() for la in layers}
-        metrics = {}
-        for la in self.agent.layers:
-            n = per_layer[la.index]
-            if n == 0 or len(la.buffer) < la.batch_size:
-                continue
-            batches = la.sample_batches(n)
-            stats = [la.update(batches[j]) for j in range(n)]
-            for name in stats[0]:
-                vals = [s[name] for s in stats if name in s]
-                metrics[f"layer{la.index}/{name}"] = float(torch.stack(vals).mean())
-        return metrics
+        due = [la for la in layers if per_layer[la.index] > 0 and len(la.buffer) >= la.batch_size]
+        if self.schedule.update_threads > 1 and len(due) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.schedule.update_threads, thread_name_prefix="hac-update",
+                                                initializer=torch.set_num_threads, initargs=(torch.get_num_threads(),))
+            done = list(self._pool.map(lambda la: _layer_updates(la, per_layer[la.index]), due))
+        else:
+            done = [_layer_updates(la, per_layer[la.index]) for la in due]
+        return {f"layer{la.index}/{name}": v for la, stats in zip(due, done) for name, v in stats.items()}
 
     def run(self) -> TrainResult:
         """Train; SIGTERM (a scheduler's stop, or ``kill``) ends the run like Ctrl-C: ``last.pt`` is
@@ -334,6 +342,9 @@ class Trainer:
         """``last.pt`` first (before anything that could hang, like a worker's shutdown), then the
         evaluator, the collector, the artifacts, the viz and the tracker run (``status``)."""
         last = self._checkpoint("last")
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         if self.evaluator is not None:
             self.evaluator.close()
         if collection is not None:
@@ -345,6 +356,13 @@ class Trainer:
             self.viz.close(self.tracker)
         self.tracker.close(status)
         return last
+
+
+def _layer_updates(layer, n: int) -> dict[str, float]:
+    """Layer ``layer``'s ``n`` gradient steps of a batch (one draw of their batches), and each statistic's mean."""
+    batches = layer.sample_batches(n)
+    stats = [layer.update(batches[j]) for j in range(n)]
+    return {name: float(torch.stack([s[name] for s in stats if name in s]).mean()) for name in stats[0]}
 
 
 class _Signalled(KeyboardInterrupt):

@@ -5,6 +5,8 @@
 - every path (the async defaults too): what a checkpoint holds is restored exactly at resume.
 """
 
+import threading
+
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -12,6 +14,7 @@ from tensordict import TensorDictBase
 
 from analysis.train_run import build_trainer, train_from_config
 from hac.checkpoint import load_checkpoint
+from hac.errors import ConfigError
 
 POINT = ["debug=ci", "layers=2", "train.num_envs=4", "train.learning_starts=200", "train.eval_every=500",
          "train.checkpoint_every=500", "train.eval_episodes=4", "agent.batch_size=32"]
@@ -90,3 +93,32 @@ def test_async_resume_restores_everything_saved(conf_dir, tmp_path):
     for key in ("agent", "optim", "counters", "curve", "rng", "buffers"):
         assert_same(saved[key], now[key], key)
     assert trainer.agent.layers[0].buffer._rng is trainer.agent.layers[0].generator  # sampling uses the restored stream
+
+
+def test_layer_updates_in_threads_give_the_one_thread_run_bit_for_bit(conf_dir, tmp_path, monkeypatch):
+    """``train.update_threads=2``: the ant's layers (not stackable) update in two threads at once, and the
+    run ends exactly where the one-thread run does (each layer's own batches, networks and generators)."""
+    from hac.layer import HACLayer
+    threads, update = set(), HACLayer.update
+
+    def traced(self, batch=None):
+        threads.add(threading.current_thread().name)
+        return update(self, batch)
+
+    monkeypatch.setattr(HACLayer, "update", traced)
+    runs = {}
+    for n in (1, 2):
+        threads.clear()
+        res = train_from_config(_cfg(conf_dir, ANT, ["train.total_steps=400", f"train.update_threads={n}"]), tmp_path / str(n))
+        runs[n] = (load_checkpoint(res.last_checkpoint), set(threads))
+    (one, seen_one), (two, seen_two) = runs[1], runs[2]
+    assert seen_one == {"MainThread"}
+    assert len(seen_two) == 2 and all(name.startswith("hac-update") for name in seen_two)  # really in two threads
+    for key in ("agent", "optim", "rng"):
+        assert_same(one[key], two[key], key)
+    assert [(p[0], p[2]) for p in one["curve"]] == [(p[0], p[2]) for p in two["curve"]]
+
+
+def test_update_threads_below_one_is_refused(conf_dir, tmp_path):
+    with pytest.raises(ConfigError, match="train.update_threads must be an integer >= 1, got 0"):
+        train_from_config(_cfg(conf_dir, POINT, ["train.update_threads=0"]), tmp_path)
