@@ -8,10 +8,11 @@ update's cost does not depend on the values) and times, per variant (extra overr
 ``agent.n_critics=2``): one layer's update (``HACLayer.update`` on a sampled batch; the median of
 ``--repeats`` rounds of ``--updates`` each), the draw of a batch's training batches
 (``sample_batches``), and all layers' updates of one collected batch (``train.updates_per_batch`` x
-layers, as the trainer runs them) done in turn and in ``--threads`` Python threads, one layer each at a
-time. ``ceiling_env_steps_per_s``: a collected batch's env steps (``train.num_envs`` x the episode
-limit) over that time, the most a run can collect per second when its updates take one core and
-the physics another. One torch thread (the training default); ``device=cuda`` where present.
+layers, as the trainer runs them) done in turn and in each of ``--threads`` N Python threads
+(``train.update_threads=N``: one layer each at a time). ``ceiling_env_steps_per_s``: a collected
+batch's env steps (``train.num_envs`` x the episode limit) over that time, the most a run can collect
+per second when its updates take one core and the physics another (with threads, the physics shares
+the cores with them). One torch thread (the training default); ``device=cuda`` where present.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def measure(cfg, updates: int, repeats: int, threads: int, rows: int) -> dict:
+def measure(cfg, updates: int, repeats: int, threads: list[int], rows: int) -> dict:
     env = make_env(cfg, 1, int(cfg.seed))
     agent = make_agent(cfg, env.spaces, int(cfg.seed)).train()
     gen = torch.Generator().manual_seed(0)
@@ -100,14 +101,15 @@ def measure(cfg, updates: int, repeats: int, threads: int, rows: int) -> dict:
         return statistics.median(out)
 
     serial = batch_time(None)
-    with ThreadPoolExecutor(threads, initializer=torch.set_num_threads, initargs=(torch.get_num_threads(),)) as pool:
-        threaded = batch_time(pool)
-    return {"layer_update_ms": layer_ms, "sample_ms_per_batch": round(sample_ms, 1),
-            "updates_per_batch": per_layer, "batch_size": int(cfg.agent.batch_size), "env_steps_per_batch": frames,
-            "batch_updates_s": round(serial, 3), f"batch_updates_s_{threads}_threads": round(threaded, 3),
-            "thread_speedup": round(serial / threaded, 2),
-            "ceiling_env_steps_per_s": round(frames / serial, 1),
-            f"ceiling_env_steps_per_s_{threads}_threads": round(frames / threaded, 1)}
+    out = {"layer_update_ms": layer_ms, "sample_ms_per_batch": round(sample_ms, 1),
+           "updates_per_batch": per_layer, "batch_size": int(cfg.agent.batch_size), "env_steps_per_batch": frames,
+           "batch_updates_s": round(serial, 3), "ceiling_env_steps_per_s": round(frames / serial, 1), "threads": {}}
+    for n in threads:
+        with ThreadPoolExecutor(n, initializer=torch.set_num_threads, initargs=(torch.get_num_threads(),)) as pool:
+            t_n = batch_time(pool)
+        out["threads"][str(n)] = {"batch_updates_s": round(t_n, 3), "speedup": round(serial / t_n, 2),
+                                  "ceiling_env_steps_per_s": round(frames / t_n, 1)}
+    return out
 
 
 def main() -> None:
@@ -117,12 +119,12 @@ def main() -> None:
                     help="each a space-separated list of overrides on top of the common ones")
     ap.add_argument("--updates", type=int, default=30, help="updates per timed round of one layer")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, nargs="+", default=[2, 3], help="train.update_threads values to time")
     ap.add_argument("--rows", type=int, default=20_000, help="random transitions in each layer's buffer")
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("overrides", nargs="*", help="hydra overrides for every variant (default: env=ant layers=3)")
     args = ap.parse_args()
-    if args.updates < 1 or args.repeats < 1 or args.threads < 1:
+    if args.updates < 1 or args.repeats < 1 or min(args.threads) < 1:
         ap.error("--updates, --repeats and --threads must be >= 1")
     torch.set_num_threads(args.torch_threads)
     register_resolvers()
