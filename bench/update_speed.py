@@ -9,10 +9,11 @@ update's cost does not depend on the values) and times, per variant (extra overr
 ``--repeats`` rounds of ``--updates`` each), the draw of a batch's training batches
 (``sample_batches``), and all layers' updates of one collected batch (``train.updates_per_batch`` x
 layers, as the trainer runs them) done in turn and in each of ``--threads`` N Python threads
-(``train.update_threads=N``: one layer each at a time). ``ceiling_env_steps_per_s``: a collected
+(``train.update_threads=N``: one layer each at a time; layers the trainer would stack, the point
+maze's, are timed one by one all the same). ``ceiling_env_steps_per_s``: a collected
 batch's env steps (``train.num_envs`` x the episode limit) over that time, the most a run can collect
 per second when its updates take one core and the physics another (with threads, the physics shares
-the cores with them). One torch thread (the training default); ``device=cuda`` where present.
+the cores with them). One torch thread (the training default); give ``device=cuda`` for the GPU.
 """
 
 from __future__ import annotations
@@ -60,7 +61,10 @@ def measure(cfg, updates: int, repeats: int, threads: list[int], rows: int) -> d
     for la in agent.layers:
         la.add(random_transitions(la, env.spaces.state.dim, rows, gen))
     device, per_layer = str(cfg.device), updates_per_layer(cfg)
-    frames = int(cfg.train.num_envs) * (cfg.train.steps_per_batch or episode_limit(cfg))
+    workers = int(cfg.train.get("collector_workers", 1)) if cfg.train.collector in ("async", "ray") else 1
+    # a batch the trainer receives: each collector worker's share of the envs (updates_per_layer gives it its share)
+    frames = int(cfg.train.num_envs) * (cfg.train.steps_per_batch or episode_limit(cfg)) // workers
+    due = [(la, n) for la, n in zip(agent.layers, per_layer) if n > 0]  # the trainer skips a layer given no updates
 
     def run_layer(la, n: int) -> None:
         batches = la.sample_batches(n)
@@ -81,9 +85,11 @@ def measure(cfg, updates: int, repeats: int, threads: list[int], rows: int) -> d
             _sync(device)
             times.append((time.perf_counter() - t) / updates * 1e3)
         layer_ms.append(round(statistics.median(times), 3))
+    _sync(device)
     t = time.perf_counter()
     for _ in range(repeats):
-        [la.sample_batches(n) for la, n in zip(agent.layers, per_layer)]
+        [la.sample_batches(n) for la, n in due]
+    _sync(device)
     sample_ms = (time.perf_counter() - t) / repeats * 1e3
 
     def batch_time(pool: ThreadPoolExecutor | None) -> float:
@@ -92,10 +98,10 @@ def measure(cfg, updates: int, repeats: int, threads: list[int], rows: int) -> d
             _sync(device)
             t = time.perf_counter()
             if pool is None:
-                for la, n in zip(agent.layers, per_layer):
+                for la, n in due:
                     run_layer(la, n)
             else:
-                list(pool.map(run_layer, agent.layers, per_layer))
+                list(pool.map(run_layer, *zip(*due)))
             _sync(device)
             out.append(time.perf_counter() - t)
         return statistics.median(out)

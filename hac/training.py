@@ -6,7 +6,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -74,9 +74,11 @@ class Schedule:
     ``learning_starts`` env steps are in; ``stacked_updates``: all layers at once where they allow
     (``hac.stacked``); the run stops at ``total_steps``, at ``stop_success`` test success or after
     ``max_wall_time`` seconds, whichever comes first. ``update_threads`` > 1: where the layers update one by
-    one (not stacked), that many Python threads update different layers at once (torch runs each one's
-    operations on its own core; each layer's updates stay in order on its own batches, networks and
-    generators, so the results are those of one thread, bit for bit)."""
+    one (not stacked), that many Python threads update different layers at once (with ``num_threads=1``,
+    torch runs each thread's operations on its calling thread, so on its own core); each layer's updates
+    stay in order on its own batches, networks and generators (``AgentSpec.build`` gives every layer its
+    own replay and noise generators; a layer built with ``None``, torch's global RNG, would draw in
+    thread order), so the results are those of one thread, bit for bit."""
 
     total_steps: int
     learning_starts: int
@@ -242,7 +244,14 @@ class Trainer:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.schedule.update_threads, thread_name_prefix="hac-update",
                                                 initializer=torch.set_num_threads, initargs=(torch.get_num_threads(),))
-            done = list(self._pool.map(lambda la: _layer_updates(la, per_layer[la.index]), due))
+            futures = [self._pool.submit(_layer_updates, la, per_layer[la.index]) for la in due]
+            try:
+                done = [f.result() for f in futures]
+            except BaseException:  # Ctrl-C, SIGTERM or a layer's error: no checkpoint while a layer is mid-update
+                for f in futures:
+                    f.cancel()
+                wait(futures)
+                raise
         else:
             done = [_layer_updates(la, per_layer[la.index]) for la in due]
         return {f"layer{la.index}/{name}": v for la, stats in zip(due, done) for name, v in stats.items()}

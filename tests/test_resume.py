@@ -95,7 +95,8 @@ def test_async_resume_restores_everything_saved(conf_dir, tmp_path):
     assert trainer.agent.layers[0].buffer._rng is trainer.agent.layers[0].generator  # sampling uses the restored stream
 
 
-def test_layer_updates_in_threads_give_the_one_thread_run_bit_for_bit(conf_dir, tmp_path, monkeypatch):
+@pytest.mark.parametrize("algo", ["hac", "td3", "sac"])  # DDPG draws no noise in its update; TD3 and SAC do
+def test_layer_updates_in_threads_give_the_one_thread_run_bit_for_bit(conf_dir, tmp_path, monkeypatch, algo):
     """``train.update_threads=2``: the ant's layers (not stackable) update in two threads at once, and the
     run ends exactly where the one-thread run does (each layer's own batches, networks and generators)."""
     from hac.layer import HACLayer
@@ -109,7 +110,8 @@ def test_layer_updates_in_threads_give_the_one_thread_run_bit_for_bit(conf_dir, 
     runs = {}
     for n in (1, 2):
         threads.clear()
-        res = train_from_config(_cfg(conf_dir, ANT, ["train.total_steps=400", f"train.update_threads={n}"]), tmp_path / str(n))
+        extra = [f"agent={algo}", "agent.n_critics=2", "train.total_steps=400", f"train.update_threads={n}"]
+        res = train_from_config(_cfg(conf_dir, ANT, extra), tmp_path / str(n))
         runs[n] = (load_checkpoint(res.last_checkpoint), set(threads))
     (one, seen_one), (two, seen_two) = runs[1], runs[2]
     assert seen_one == {"MainThread"}
@@ -122,3 +124,33 @@ def test_layer_updates_in_threads_give_the_one_thread_run_bit_for_bit(conf_dir, 
 def test_update_threads_below_one_is_refused(conf_dir, tmp_path):
     with pytest.raises(ConfigError, match="train.update_threads must be an integer >= 1, got 0"):
         train_from_config(_cfg(conf_dir, POINT, ["train.update_threads=0"]), tmp_path)
+
+
+def test_a_failing_threaded_update_lets_the_other_layers_finish_before_last_pt(conf_dir, tmp_path, monkeypatch):
+    """An error (or Ctrl-C) in one layer's thread surfaces only once the other threads are done: ``last.pt``
+    never saves a layer in the middle of its updates."""
+    import time
+
+    from hac.layer import HACLayer
+    from hac.training import Trainer
+    update, checkpoint, seen = HACLayer.update, Trainer._checkpoint, []
+
+    def failing(self, batch=None):
+        if self.index == 0:
+            raise RuntimeError("layer 0 broke")
+        time.sleep(0.05)  # the others are still at it when layer 0 fails
+        return update(self, batch)
+
+    def recording(self, name):
+        seen.append([la.n_updates for la in self.agent.layers])
+        return checkpoint(self, name)
+
+    monkeypatch.setattr(HACLayer, "update", failing)
+    monkeypatch.setattr(Trainer, "_checkpoint", recording)
+    cfg = _cfg(conf_dir, ANT, ["train.total_steps=400", "train.update_threads=2", "train.updates_per_batch=5"])
+    trainer = build_trainer(cfg, tmp_path)
+    with pytest.raises(RuntimeError, match="layer 0 broke"):
+        trainer.run()
+    assert seen and seen[-1][0] == 0 and seen[-1][1] == 5  # layer 1 finished its 5 before last.pt was written
+    assert all(n % 5 == 0 for n in seen[-1])  # and no layer stopped part-way
+    assert (tmp_path / "checkpoints" / "last.pt").exists()
