@@ -287,9 +287,20 @@ def test_batched_solves_in_lockstep_give_each_query_the_plan_of_its_own_solve(na
     starts, goals = starts[:6], goals[:6]
     planner = make_planner(_planner_cfg(name).planner).setup(PlanningContext(agent, goal_valid=env.is_free))
     budget = Budget(max_time=None, max_iterations=60)
-    calls = []
-    pi = agent.pi
-    agent.pi = lambda *a, **k: (calls.append(1), pi(*a, **k))[1]
+    calls, depth = [], [0]
+
+    def counted(f):  # a call of the agent's pi or pi_and_Q, not one inside another: one network pass round
+        def call(*a, **k):
+            if not depth[0]:
+                calls.append(1)
+            depth[0] += 1
+            try:
+                return f(*a, **k)
+            finally:
+                depth[0] -= 1
+        return call
+
+    agent.pi, agent.pi_and_Q = counted(agent.pi), counted(agent.pi_and_Q)
     seen = {}
     batched = planner.solve_many(starts, goals, budget=budget, rng=torch.Generator().manual_seed(3),
                                  each=lambda b, p: seen.setdefault(b, len(planner.planner_data().nodes)))
@@ -450,3 +461,49 @@ def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
     assert len(asked) == 1 and torch.equal(asked[0], q.tree.states[5:7])
     d, a = dist.with_actions(1, q.tree.states, g.expand(len(q.tree), -1))
     assert torch.equal(sc.d, d) and torch.equal(sc.a, a)
+
+
+def test_rrt_connect_grows_both_trees_in_lockstep_and_needs_fewer_rounds():
+    """planner=rrt_connect as shipped, the oracle on the 55x55 FourRooms (30 cross-room pairs, the long chains of
+    layer-1 nodes): the goal tree grows while the start tree does (the two trees' asks answered in the same
+    rounds), so the chains meet in between: far fewer rounds than planner=rrt on the same queries (exact
+    counts), every plan exact, and the trees joined at goal-tree nodes."""
+    from planners.comparison import cross_room_pairs
+
+    env = PointMazeEnv(resize_factor=5, num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 7, buffer_states=0)
+    for starts, goals in [cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 30, 2024)]:
+        ctx = PlanningContext(agent, goal_valid=env.is_free)
+        maze = "four_rooms_x5"
+        rrt, connect = (make_planner(_planner_cfg(n).planner).setup(ctx) for n in ("rrt", "rrt_connect"))
+        rounds = {"rrt": 0, "rrt_connect": 0}
+        grown = used = 0
+        for k, (s, g) in enumerate(zip(starts, goals)):
+            for name, planner in (("rrt", rrt), ("rrt_connect", connect)):  # each query its own seed (bench/plan_speed.py's)
+                plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(k))
+                assert plan.status is Status.EXACT
+                rounds[name] += plan.stats.rounds
+            q = connect.last_query
+            grown += len(q.goal_tree) > 1
+            used += q.link[1] > 0  # the trees joined at a goal-tree node other than the goal itself
+        assert rounds["rrt_connect"] < 0.6 * rounds["rrt"], (maze, rounds)
+        assert grown >= 25 and used >= 15, (maze, grown, used)
+
+
+def test_rrt_connect_checks_a_goal_tree_point_in_the_round_that_scores_the_next_one():
+    """The goal side asks one pass of layer 1 (goal-tree nodes toward the target, the pending point included)
+    and, from the second round on, the pending point's check and join of layer 0 in the same ask."""
+    env, agent, _ = _world("far_door")
+    rrt = make_planner(_planner_cfg("rrt_connect").planner).setup(PlanningContext(agent, goal_valid=env.is_free))
+    q = rrt.new_query(torch.tensor([0.5, 0.5]), torch.tensor([0.5, 10.5]), Budget(max_time=None, max_iterations=50),
+                      torch.Generator().manual_seed(0))
+    side = rrt._goal_side(q)
+    first = side.send(None)
+    assert [p.i for p in first.parts()] == [1] and first.s.shape[0] == 1  # the goal tree's root toward the target
+    d, a = rrt._answer_round([first])[0]
+    second = side.send((d, a))
+    assert [p.i for p in second.parts()] == [1, 0]
+    assert second.s.shape[0] == 2  # the root and the pending point, as if it joined
+    assert second.extra[0].s.shape[0] == 1 + len(q.tree)  # its check, then every start-tree node's join
+    side.send(rrt._answer_round([second])[0])
+    assert len(q.goal_tree) == 2  # the far-door hall is clear: the check passed, the point joined
