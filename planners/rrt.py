@@ -124,7 +124,7 @@ class HACRRT(Planner):
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
                  support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
                  snap_to_support: bool = False, connect: bool = False, block: bool = False, node_layer: int = 1,
-                 lazy: bool = False, ask_ahead: bool = False):
+                 lazy: bool = False, ask_ahead: bool = False, threshold_margin: float = 0.5):
         super().__init__()
         for name, p in (("goal_bias", goal_bias), ("random_goal_prob", random_goal_prob)):
             if not 0.0 <= p <= 1.0:
@@ -137,6 +137,9 @@ class HACRRT(Planner):
             raise ValueError(f"n_steps (N, steps per layer) must be >= 1, got {n_steps}")
         if max_nodes < 2:
             raise ValueError(f"max_nodes must be >= 2, got {max_nodes}")
+        if threshold_margin < 0:
+            raise ValueError(f"threshold_margin must be >= 0 (null thresholds are H - threshold_margin), got {threshold_margin}")
+        self.threshold_margin = float(threshold_margin)
         self.goal_bias, self.random_goal_prob = goal_bias, random_goal_prob
         self._thresholds_arg = thresholds
         self.interp_dist, self.n_steps, self.max_nodes = interp_dist, n_steps, max_nodes
@@ -179,7 +182,10 @@ class HACRRT(Planner):
             raise ValueError("rrt needs a hierarchy of layers >= 2 (layer 1 proposes the samples, layer 0 checks them)")
         t = self._thresholds_arg
         if t is None:
-            t = [agent.H - 0.5] * (agent.k - 1)
+            if self.threshold_margin >= agent.H:
+                raise ValueError(f"threshold_margin must be below H={agent.H} (null thresholds are H - threshold_margin), "
+                                 f"got {self.threshold_margin}")
+            t = [agent.H - self.threshold_margin] * (agent.k - 1)
         elif isinstance(t, int | float):
             t = [float(t)] * (agent.k - 1)
         t = [float(x) for x in t]

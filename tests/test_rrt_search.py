@@ -507,3 +507,16 @@ def test_rrt_connect_checks_a_goal_tree_point_in_the_round_that_scores_the_next_
     assert second.extra[0].s.shape[0] == 1 + len(q.tree)  # its check, then every start-tree node's join
     side.send(rrt._answer_round([second])[0])
     assert len(q.goal_tree) == 2  # the far-door hall is clear: the check passed, the point joined
+
+
+def test_threshold_margin_sets_the_default_checks_and_a_bad_margin_is_refused():
+    """Null thresholds are H - threshold_margin for every layer below the top: rrt's H - 0.5, rrt_connect's H - 0.9."""
+    env, agent, _ = _world("far_door")  # H = 5, 3 layers
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    assert make_planner(_planner_cfg("rrt").planner).setup(ctx).thresholds == [4.5, 4.5]
+    assert make_planner(_planner_cfg("rrt_connect").planner).setup(ctx).thresholds == pytest.approx([4.1, 4.1])
+    assert make_planner(_planner_cfg("rrt_connect", "planner.thresholds=3").planner).setup(ctx).thresholds == [3.0, 3.0]
+    with pytest.raises(ValueError, match="threshold_margin must be >= 0"):
+        HACRRT(threshold_margin=-1)
+    with pytest.raises(ValueError, match="threshold_margin must be below H=5"):
+        HACRRT(threshold_margin=5).setup(ctx)

@@ -5,7 +5,8 @@ name: rrt
 replan: true            # the executor's default with this planner (execute.replan, when null): re-plan from where the agent stands
 goal_bias: 0.5          # top layer: probability of pursuing the query goal (else a uniform random goal in G)
 random_goal_prob: 0.1   # layers below the top: probability of a uniform random goal instead of the given subgoal
-thresholds: null        # collision check -Q_i < threshold_i for layers 0..k-2 (a number or a list); null: H - 0.5
+thresholds: null        # collision check -Q_i < threshold_i for layers 0..k-2 (a number or a list); null: H - threshold_margin
+threshold_margin: 0.5
 interp_dist: null       # layer 1's subgoal is moved to at most this far (in G's units: cells, metres on the ant) from
                         # the tree node; null: no cap (the straight line to a part of the way cuts wall corners: with
                         # 2.0 the oracle's plans on a spiral maze were approximate 2 times in 3)
