@@ -18,6 +18,8 @@ SETTINGS = {  # resize factor -> (H, planner kwargs)
     1: (5, {"vanilla": {}, "rrt": {"interp_dist": 1.0, "interp_retries": 2}, "prm": {"n_nodes": 300, "max_dist": 4.0}}),
     5: (7, {"vanilla": {}, "rrt": {"interp_dist": 3.0, "interp_retries": 2}, "prm": {"n_nodes": 300, "max_dist": 6.0}}),
 }
+for _, _kw in SETTINGS.values():
+    _kw["rrt_connect"] = _kw["rrt"]
 _cache = {}
 
 
@@ -117,7 +119,7 @@ def test_roadmap_is_rebuilt_when_the_buffer_changes():
     assert prm._roadmap is not built
 
 
-@pytest.mark.parametrize("name", ["vanilla", "rrt", "prm"])
+@pytest.mark.parametrize("name", ["vanilla", "rrt", "rrt_connect", "prm"])
 def test_same_seed_same_plan(name):
     starts, goals = _pairs(1, 1)
     a = _planner(name, 1).solve(starts[0], goals[0], budget=BUDGET, rng=torch.Generator().manual_seed(5))
@@ -147,6 +149,7 @@ class _Clock:
 
 
 @pytest.mark.parametrize("name, extra", [("vanilla", {}), ("rrt", {"goal_bias": 0.0, "random_goal_prob": 1.0}),
+                                         ("rrt_connect", {"goal_bias": 0.0, "random_goal_prob": 1.0}),
                                          ("prm", {"n_nodes": 300, "pairs_per_iteration": 3000})])
 def test_every_planner_stops_at_its_budget(name, extra, monkeypatch):
     """7 iterations, or 50 ms on a fake clock: no planner searches past either (the RRT wanders and
@@ -154,11 +157,12 @@ def test_every_planner_stops_at_its_budget(name, extra, monkeypatch):
     import planners.base
 
     starts, goals = _pairs(1, 1)
-    plan = _planner(name, 1, **extra).solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=7),
+    n = 4 if name == "rrt_connect" else 7  # (its goal tree grows toward the start tree: it joins them by the 6th)
+    plan = _planner(name, 1, **extra).solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=n),
                                             rng=torch.Generator())
-    assert 1 <= plan.stats.iterations <= 7
+    assert 1 <= plan.stats.iterations <= n
     if name != "vanilla":
-        assert plan.stats.iterations == 7 and plan.status is not Status.EXACT
+        assert plan.stats.iterations == n and plan.status is not Status.EXACT
     monkeypatch.setattr(planners.base, "time", _Clock)
     plan = _planner(name, 1, **extra).solve(starts[0], goals[0], budget=Budget(max_time=0.05), rng=torch.Generator())
     assert 1 <= plan.stats.iterations <= 5

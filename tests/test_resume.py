@@ -154,3 +154,15 @@ def test_a_failing_threaded_update_lets_the_other_layers_finish_before_last_pt(c
     assert seen and seen[-1][0] == 0 and seen[-1][1] == 5  # layer 1 finished its 5 before last.pt was written
     assert all(n % 5 == 0 for n in seen[-1])  # and no layer stopped part-way
     assert (tmp_path / "checkpoints" / "last.pt").exists()
+
+
+def test_max_wall_time_stops_the_run_with_a_checkpoint_that_resumes(conf_dir, tmp_path):
+    """``train.max_wall_time``: the run stops after the batch that crosses it, writes ``last.pt``, and the
+    same command with ``train.resume`` goes on from there."""
+    res = train_from_config(_cfg(conf_dir, POINT, ["train.total_steps=4000", "train.max_wall_time=0.001"]), tmp_path / "a")
+    assert 0 < res.env_steps < 4000
+    saved = load_checkpoint(res.last_checkpoint)
+    assert saved["counters"]["env_steps"] == res.env_steps
+    more = train_from_config(_cfg(conf_dir, POINT, ["train.total_steps=4000", f"train.resume={res.last_checkpoint}"]),
+                             tmp_path / "b")
+    assert more.env_steps >= 4000
