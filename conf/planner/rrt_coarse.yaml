@@ -1,7 +1,8 @@
 # HAC-RRT at the top layer's granularity (ours): the top layer's subgoals join the tree, checked by layer 1,
 # and layers 0-1 walk the waypoints (up to H^2 actions each). Far fewer nodes than planner=rrt: on the
-# oracle 1-2 iterations and 3-4 ms a solve on every test maze and the 55x55 FourRooms (planner=rrt: 6-66 ms);
-# on the trained FourRooms agent 0.98 success at 1.1 ms (planner=rrt: 1.00 at 3.6 ms) with longer walks:
+# oracle a 1.9-3.0 ms median solve on every test maze and the 55x55 FourRooms (planner=rrt: 3.6-23 ms; the
+# README's idle table of 2026-12-21); on the trained FourRooms agent 0.96 success at 0.8 ms (planner=rrt: 0.96
+# at 4.0 ms; 200 cross-room pairs) with longer walks (1.45x the geodesic against 1.40x):
 #   python evaluate.py planner=rrt_coarse checkpoint=<best.pt>
 defaults:
   - rrt
