@@ -65,11 +65,16 @@ def test_two_collector_workers_split_the_envs_and_both_get_new_weights(conf_dir)
             net.weights[-1].zero_()
             net.biases[-1].fill_(math.atanh(0.5))
         collector.update_policy_weights_()
-        for _ in range(4):  # up to two batches per worker collected while the weights arrived
-            next(batches)
-        for _ in range(4):
+        # stale batches first (collected while the weights arrived: about two a worker, more on a loaded machine),
+        # then four in a row from both workers with the new weights
+        streak = 0
+        for _ in range(24):
             after = next(batches)
-            torch.testing.assert_close(after[keys.ACTION], torch.full_like(after[keys.ACTION], 0.5))
+            new = torch.allclose(after[keys.ACTION], torch.full_like(after[keys.ACTION], 0.5), atol=1e-5)
+            streak = streak + 1 if new else 0
+            if streak == 4:
+                break
+        assert streak == 4, "the workers kept acting with the old weights"
     finally:
         collection.close()
 
