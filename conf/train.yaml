@@ -35,7 +35,8 @@ train:
   updates_per_batch: 100     # gradient steps per layer after each batch (or a list, one per layer): 0.1 per env step here
   stacked_updates: true      # update all layers in one batched pass when their networks have the same shapes
   update_threads: 1          # layers updated one by one (not stacked, e.g. the ant's): this many Python threads update
-                             # different layers at once, the same results bit for bit (see the README's ant section)
+                             # different layers at once, the same results bit for bit; on 2 cores no gain in a run (the
+                             # physics shares the cores: bench/results/train_speed_ant_threads.json, the README's ant section)
   eval_every: 4_000          # env steps between test runs
   evaluator: async           # async: test runs in another process while training goes on; inline: here, between batches (with sync: bit-reproducible)
   eval_episodes: 50          # fixed, seeded (start, goal) pairs
