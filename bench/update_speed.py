@@ -33,6 +33,7 @@ from tensordict import TensorDict
 from envs import keys
 from hac.config import register_resolvers
 from hac.factory import episode_limit, make_agent, make_env, updates_per_layer
+from hac.training import layer_updates  # a batch's updates of one layer, as the trainer runs them
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_VARIANTS = ("agent.n_critics=1", "agent.n_critics=2", "agent.n_critics=2 agent.batch_size=256",
@@ -66,13 +67,8 @@ def measure(cfg, updates: int, repeats: int, threads: list[int], rows: int) -> d
     frames = int(cfg.train.num_envs) * (cfg.train.steps_per_batch or episode_limit(cfg)) // workers
     due = [(la, n) for la, n in zip(agent.layers, per_layer) if n > 0]  # the trainer skips a layer given no updates
 
-    def run_layer(la, n: int) -> None:
-        batches = la.sample_batches(n)
-        for j in range(n):
-            la.update(batches[j])
-
     for la in agent.layers:  # warm-up
-        run_layer(la, 3)
+        layer_updates(la, 3)
     layer_ms = []
     for la in agent.layers:
         times = []
@@ -99,9 +95,9 @@ def measure(cfg, updates: int, repeats: int, threads: list[int], rows: int) -> d
             t = time.perf_counter()
             if pool is None:
                 for la, n in due:
-                    run_layer(la, n)
+                    layer_updates(la, n)
             else:
-                list(pool.map(run_layer, *zip(*due)))
+                list(pool.map(layer_updates, *zip(*due)))
             _sync(device)
             out.append(time.perf_counter() - t)
         return statistics.median(out)

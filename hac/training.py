@@ -244,7 +244,7 @@ class Trainer:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(self.schedule.update_threads, thread_name_prefix="hac-update",
                                                 initializer=torch.set_num_threads, initargs=(torch.get_num_threads(),))
-            futures = [self._pool.submit(_layer_updates, la, per_layer[la.index]) for la in due]
+            futures = [self._pool.submit(layer_updates, la, per_layer[la.index]) for la in due]
             try:
                 done = [f.result() for f in futures]
             except BaseException:  # Ctrl-C, SIGTERM or a layer's error: no checkpoint while a layer is mid-update
@@ -253,7 +253,7 @@ class Trainer:
                 wait(futures)
                 raise
         else:
-            done = [_layer_updates(la, per_layer[la.index]) for la in due]
+            done = [layer_updates(la, per_layer[la.index]) for la in due]
         return {f"layer{la.index}/{name}": v for la, stats in zip(due, done) for name, v in stats.items()}
 
     def run(self) -> TrainResult:
@@ -367,7 +367,7 @@ class Trainer:
         return last
 
 
-def _layer_updates(layer, n: int) -> dict[str, float]:
+def layer_updates(layer, n: int) -> dict[str, float]:
     """Layer ``layer``'s ``n`` gradient steps of a batch (one draw of their batches), and each statistic's mean."""
     batches = layer.sample_batches(n)
     stats = [layer.update(batches[j]) for j in range(n)]
