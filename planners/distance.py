@@ -11,6 +11,22 @@ import torch
 from planners.base import PlanStats
 
 CPU_CHUNK = 4096  # rows a pass on a CPU: their activations stay in cache (a 386k-pair roadmap 1.3x faster than in 65536s)
+_MAX_ACTIONS = 100_000  # actions_within's count past which a bound prunes nothing worth its test
+
+
+def actions_within(d_max: float, gamma: float = 1.0) -> float:
+    """The most of a layer's actions a pair can need and still read ``-Q < d_max`` from a perfect critic.
+    HAC's Q of a pair n actions apart is ``-(1 + gamma + ... + gamma^(n-2))`` (0 on the reaching action; n - 1
+    undiscounted), so with ``gamma < 1`` more actions fit below ``d_max`` than ``ceil(d_max)``: with 0.98,
+    4 below 3 (2.94). ``inf`` when the discounted count never reaches ``d_max``."""
+    if gamma < 1.0 and d_max >= 1.0 / (1.0 - gamma):
+        return float("inf")
+    n, q = 0, 0.0  # q: -Q of a pair n + 1 actions apart
+    while q < d_max:
+        n, q = n + 1, q + gamma ** n
+        if n > _MAX_ACTIONS:
+            return float("inf")
+    return float(n)
 
 
 class LearnedDistance:
@@ -80,6 +96,21 @@ class LearnedDistance:
                 self.stats.pi_evals += int(s.shape[0])
                 self.stats.passes += 1
         return [(-q, a) for q, a in out]
+
+    def reach_bound(self, i: int, d_max: float) -> torch.Tensor:
+        """``(dim goal_i,)``: how far apart, per dimension of layer i's goals, a state and a goal can lie and
+        still read ``-Q_i < d_max`` from a perfect critic: ``actions_within`` of the layer's actions (with its
+        discount), each moving the state at most ``spaces.subgoal_reach(H^i)``, then the layer's goal threshold."""
+        agent = self.agent
+        gamma = float(getattr(getattr(agent.layers[i], "loss_cfg", None), "gamma", 1.0))  # (the oracle: undiscounted)
+        thr = agent.goal_threshold(i)
+        reach = agent.spaces.subgoal_reach(agent.H**i)[: thr.shape[-1]].to(thr.device)  # in V; G is V's leading dimensions
+        return actions_within(d_max, gamma) * reach + thr
+
+    def within(self, i: int, states: torch.Tensor, goals: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` bool: which pairs ``states (N, dim S)``, layer-i goals ``goals (N, dim goal_i)`` lie within
+        ``bound`` (``reach_bound``) on every dimension."""
+        return ((self.agent.achieved(i, states) - goals).abs() <= bound).all(-1)
 
     def to_many(self, i: int, states: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Distances from every state ``(M, dim S)`` to one goal ``(dim goal_i,)``: ``(M,)``."""

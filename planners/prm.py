@@ -15,7 +15,8 @@ node on the way.
 
 ``prune_by_reach`` (ours): the critic is asked only about pairs that the env's own speed limit lets
 be an edge. An edge (``1 - Q`` below ``max_dist``) counts at most ``ceil(max_dist) - 1`` of the layer's
-actions, which move the state at most that many times what one action reaches
+actions (undiscounted; a discounted critic's ``-Q`` fits more actions below it, ``distance.actions_within``),
+which move the state at most that many times what one action reaches
 (``spaces.subgoal_reach(H^i)``, per dimension of the layer's goals), and then the goal threshold;
 a pair farther apart on any dimension reads ``inf`` without a pass. A perfect critic gives those
 pairs no edge anyway, so the roadmap is the same for it; a learned one loses only edges no agent
@@ -34,7 +35,6 @@ the waypoint is re-chosen in closed loop (``select_waypoint``): from the current
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -107,11 +107,9 @@ class BufferPRM(Planner):
     def _reach_bound(self) -> torch.Tensor:
         """``(dim goal_layer,)``: how far apart, per dimension of the layer's goals, two states can lie
         and still be fewer than ``max_dist`` of the layer's actions apart: an edge's ``1 - Q`` below
-        ``max_dist`` counts at most ``ceil(max_dist) - 1`` actions, each moving at most one reach."""
-        agent, L = self.context.agent, self.layer
-        reach = self.context.spaces.subgoal_reach(agent.H**L)  # in V; G is V's leading dimensions (x, y)
-        thr = agent.goal_threshold(L)
-        return (math.ceil(self.max_dist) - 1) * reach[: thr.shape[-1]].to(thr.device) + thr
+        ``max_dist`` is ``-Q`` below ``max_dist - 1``: undiscounted, at most ``ceil(max_dist) - 1`` actions,
+        each moving at most one reach (``LearnedDistance.reach_bound``)."""
+        return self.dist.reach_bound(self.layer, self.max_dist - 1.0)
 
     def _pair_steps(self, states: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
         """``S[u, w]``: layer actions from ``states[u]`` to the layer goal ``goals[w]`` (``(M, N)``), the
@@ -119,8 +117,7 @@ class BufferPRM(Planner):
         L = self.layer
         if self._bound is None:
             return self._steps(self.dist.pairwise(L, states, goals))
-        gap = (self.context.agent.achieved(L, states).unsqueeze(1) - goals.unsqueeze(0)).abs()
-        u, w = torch.nonzero((gap <= self._bound).all(-1), as_tuple=True)
+        u, w = torch.nonzero(self.dist.within(L, states.unsqueeze(1), goals.unsqueeze(0), self._bound), as_tuple=True)
         out = torch.full((states.shape[0], goals.shape[0]), float("inf"), device=states.device)
         if len(u):
             out[u, w] = self._steps(self.dist(L, states[u], goals[w]))

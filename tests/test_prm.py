@@ -17,8 +17,10 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from analysis.evaluate_run import make_planner
 from envs import keys
 from envs.point_maze import PointMazeEnv
+from hac.loss import LossConfig
 from hac.oracle import OracleAgent
 from planners.base import Budget, BudgetClock, PlanningContext, Status
+from planners.distance import actions_within
 from planners.prm import BufferPRM
 from tests.helpers import plane_agent
 from tests.mazes import HELD_OUT
@@ -291,6 +293,35 @@ def test_the_reach_bound_is_how_far_the_actions_an_edge_counts_can_move(max_dist
     _, _, prm = _oracle_prm(prune_by_reach=True)
     prm.max_dist = max_dist
     assert prm._reach_bound().tolist() == pytest.approx([bound, bound])
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.98, 0.9, 0.5])
+@pytest.mark.parametrize("d_max", [0.0, 0.5, 1.0, 2.0, 2.95, 3.0, 4.1, 4.9])
+def test_actions_within_is_the_most_actions_whose_discounted_count_stays_below(d_max, gamma):
+    """HAC's ``-Q`` of a pair n actions apart is ``1 + gamma + ... + gamma^(n-2)`` (0 for one action): the
+    count returned is the largest n whose ``-Q`` is below ``d_max``, one more action would not be."""
+    n = actions_within(d_max, gamma)
+    if gamma < 1 and d_max >= 1 / (1 - gamma):  # the series never gets there: any count fits
+        assert n == float("inf")
+        return
+    neg_q = lambda k: sum(gamma**t for t in range(k - 1))  # noqa: E731
+    assert n == int(n) and (n == 0 or neg_q(int(n)) < d_max) and neg_q(int(n) + 1) >= d_max
+
+
+def test_actions_within_is_unbounded_where_the_discounted_count_never_gets_there():
+    assert actions_within(10.0, 0.9) == float("inf") and actions_within(9.99, 0.9) < float("inf")
+
+
+def test_a_discounted_critic_s_reach_bound_counts_the_actions_its_q_fits_below_max_dist():
+    """With gamma 0.98 a pair 4 actions apart reads ``-Q = 2.94`` (``1 - Q = 3.94``), an edge under
+    ``max_dist`` 4, though 3 undiscounted actions are all that 4 allows: the bound must let it through
+    (4 reaches + the threshold), or a perfect discounted critic's edge is pruned."""
+    _, agent, prm = _oracle_prm(prune_by_reach=True)
+    prm.max_dist = 4.0
+    agent.layers[0].loss_cfg = LossConfig(gamma=0.98)
+    assert prm._reach_bound().tolist() == pytest.approx([4.5, 4.5])
+    agent.layers[0].loss_cfg = LossConfig(gamma=1.0)
+    assert prm._reach_bound().tolist() == pytest.approx([3.5, 3.5])
 
 
 def _shipped_prm(env, agent, *overrides: str):

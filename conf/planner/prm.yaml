@@ -17,6 +17,6 @@ sparsify: 1.1           # ours (after Sparse Graphical Memory): a buffer state j
                         # 30 cross-room plans approximate; null: 30 exact, max_dist 4.5: 30 exact but trained FourRooms .92
                         # against .94 on 200 pairs)
 sparsify_chunk: 128     # candidates per batched pass while sparsifying
-prune_by_reach: true    # ours: the critic scores only pairs the env's speed limit lets be an edge ((ceil(max_dist) - 1) x one
-                        # action's reach + the threshold, per axis): the oracle's 55x55 FourRooms roadmap in 2.2 s instead of 84 s, the same plans; trained FourRooms
+prune_by_reach: true    # ours: the critic scores only pairs the env's speed limit lets be an edge (the actions 1 - Q < max_dist
+                        # can count, with the critic's discount, x one action's reach + the threshold, per axis): the oracle's 55x55 FourRooms roadmap in 2.2 s instead of 84 s, the same plans; trained FourRooms
                         # (11x11, where most pairs are within reach): the same success (0.94 dense, 0.98 sparsified); false: every pair
