@@ -69,6 +69,18 @@ def plan_length(start_goal: torch.Tensor, waypoints: torch.Tensor) -> float:
     return float((pts[1:] - pts[:-1]).norm(dim=-1).sum())
 
 
+def stuck_settings(agent, stuck_window: int | None = None, stuck_radius: float | None = None) -> tuple[int, float]:
+    """``execute``'s stuck test: ``(window, radius)``, the given values or the defaults, H^2 actions and twice
+    the goal threshold (G's units, its largest dimension)."""
+    window = int(stuck_window) if stuck_window is not None else agent.H ** 2
+    radius = float(stuck_radius) if stuck_radius is not None else 2 * float(agent.spaces.goal_threshold.max())
+    if window < 1:
+        raise ValueError(f"stuck_window must be >= 1 action, got {window}")
+    if radius <= 0:
+        raise ValueError(f"stuck_radius must be > 0 (in G's units), got {radius}")
+    return window, radius
+
+
 @torch.no_grad()
 def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Tensor, *, budget: Budget,
             rng: torch.Generator, max_steps: int, waypoint_steps: int | None = None, replan: bool = False,
@@ -132,12 +144,7 @@ def execute(planner: Planner, agent, env, starts: torch.Tensor, goals: torch.Ten
     per_wp = next((x for x in (waypoint_steps, planner.waypoint_steps) if x is not None), agent.H ** (m + 1))
     if per_wp < 1:
         raise ValueError(f"waypoint_steps must be >= 1, got {per_wp}")
-    window = int(stuck_window) if stuck_window is not None else agent.H ** 2
-    radius = float(stuck_radius) if stuck_radius is not None else 2 * float(sp.goal_threshold.max())
-    if window < 1:
-        raise ValueError(f"stuck_window must be >= 1 action, got {window}")
-    if radius <= 0:
-        raise ValueError(f"stuck_radius must be > 0 (in G's units), got {radius}")
+    window, radius = stuck_settings(agent, stuck_window, stuck_radius)
     if int(handbacks) < 0:
         raise ValueError(f"handbacks must be >= 0, got {handbacks}")
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from analysis.train_run import train_from_config
+from analysis.train_run import build_trainer, train_from_config
 from envs import keys
 from hac.checkpoint import load_checkpoint
 from hac.factory import make_agent, make_collector_factory, make_env, make_policy
@@ -139,6 +139,37 @@ def test_training_with_the_async_evaluator_records_every_test_run(conf_dir, tmp_
     assert walls == sorted(walls) and walls[-1] <= res.wall_time
     best = load_checkpoint(tmp_path / "checkpoints" / "best.pt")
     assert best["counters"]["best_success"] == max(p.success for p in res.curve)
+
+
+def test_best_pt_holds_the_weights_its_test_ran_with_not_those_of_when_the_result_came_back(conf_dir, tmp_path):
+    """The async evaluator's results arrive a batch or more after their weights were sent, the trainer updating
+    all the while: ``best.pt`` must hold the weights the best test ran with (those submitted at its step)."""
+    cfg = _cfg(conf_dir, ["train.evaluator=async", "train.total_steps=800", "train.learning_starts=40", "train.eval_every=200",
+                          "train.eval_episodes=4"])
+    trainer = build_trainer(cfg, tmp_path)
+    sent, at_result = {}, {}
+    submit, record = trainer.evaluator.submit, trainer._record
+
+    def spy_submit(step, weights):
+        sent[step] = {k: v.clone() for k, v in weights.items()}
+        return submit(step, weights)
+
+    def spy_record(step, res, weights):
+        at_result[step] = {k: v.detach().clone() for k, v in trainer.agent.state_dict().items()}
+        return record(step, res, weights)
+
+    trainer.evaluator.submit, trainer._record = spy_submit, spy_record
+    res = trainer.run()
+    best_step, best = None, -1.0
+    for p in res.curve:  # best.pt is rewritten at each new best
+        if p.success > best:
+            best_step, best = p.env_steps, p.success
+    saved = load_checkpoint(tmp_path / "checkpoints" / "best.pt")["agent"]
+    assert saved.keys() == sent[best_step].keys()
+    assert all(torch.equal(saved[k], sent[best_step][k]) for k in saved)
+    # (the run did update between a submit and its result, so the test tells the two apart)
+    lagged = [s for s in sent if any(not torch.equal(sent[s][k], at_result[s][k]) for k in sent[s])]
+    assert lagged, "every result came back before the weights changed: the test checks nothing"
 
 
 def _broken_build():

@@ -106,8 +106,10 @@ def test_the_next_run_marks_a_run_left_running_by_a_dead_process_killed(tmp_path
 
 @pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_sigterm_ends_with_one_line_and_exit_code_143(tmp_path, signum, code):
-    """SIGTERM (a scheduler, ``kill``) and SIGINT (Ctrl-C) alike."""
-    proc = _train(tmp_path, "train.checkpoint_every=100000000")
+    """SIGTERM (a scheduler, ``kill``) and SIGINT (Ctrl-C) alike: one line, ``last.pt`` written and the
+    tracked run closed KILLED (not left RUNNING, not FINISHED)."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    proc = _train(tmp_path, "train.checkpoint_every=100000000", "logger=mlflow", "logger.backend=mlflow", f"logger.tracking_uri={uri}")
     ckpt = tmp_path / "run" / "checkpoints"
     try:
         _wait_for(ckpt / "best.pt", proc)  # the first test run: training is under way
@@ -121,9 +123,11 @@ def test_sigterm_ends_with_one_line_and_exit_code_143(tmp_path, signum, code):
     assert proc.returncode == code
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     assert "Traceback" not in err and len(lines) == 1, err[-2000:]
-    steps = load_checkpoint(ckpt / "last.pt")["counters"]["env_steps"]
+    state = load_checkpoint(ckpt / "last.pt")
+    steps = state["counters"]["env_steps"]
     assert lines[0].startswith(f"stopped at {steps} env steps; last.pt written")
     assert f"resume with train.resume={ckpt / 'last.pt'}" in lines[0]
+    assert MlflowClient(uri).get_run(state["run_id"]).info.status == "KILLED"
 
 
 def test_two_runs_creating_a_new_store_at_once_both_start(tmp_path):

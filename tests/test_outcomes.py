@@ -9,7 +9,7 @@ from hac.specs import with_policy_state
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext
 from planners.comparison import summarize
-from planners.executor import execute
+from planners.executor import execute, stuck_settings
 from planners.outcomes import StillClock, classify, still_at_end
 from tests.helpers import plane_agent
 
@@ -84,31 +84,52 @@ def test_a_stuck_agent_is_replanned_from_where_it_stands():
     stuck and plans again (straight to the goal, in the same room); without, it stays stuck."""
     env = PointMazeEnv(num_envs=1, seed=0)
     agent = plane_agent(2, 5, env)  # straight lines, walls ignored: the env's walls stop it
-
-    class Across(PLANNERS["vanilla"]):
-        calls = 0
-
-        def solve(self, start, goal, *, budget, rng):
-            plan = super().solve(start, goal, budget=budget, rng=rng)
-            Across.calls += 1
-            if Across.calls == 1:
-                plan.waypoints = torch.cat([torch.tensor([[1.5, 8.5]]), plan.waypoints])  # behind the wall
-            plan.layer = 0
-            return plan
-
-    s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[3.5, 1.5]])
-    tenv = with_policy_state(env, HierarchicalPolicy(agent))
-    ctx = PlanningContext(agent, goal_valid=env.is_free)
     for replan in (True, False):
-        Across.calls = 0
-        ex = execute(Across().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
-                     max_steps=60, waypoint_steps=1000, replan=replan, stuck_window=8, stuck_radius=0.3)
+        _Across.calls = 0
+        ex = _run_across(env, agent, replan=replan, stuck_window=8, stuck_radius=0.3)
         if replan:
-            assert Across.calls == 2 and int(ex.replans[0]) == 1
+            assert _Across.calls == 2 and int(ex.replans[0]) == 1
             assert ex.outcome == ["reached"] and bool(ex.success[0])
             assert 8 < int(ex.steps[0]) < 30  # stuck for 8 actions first, then straight to the goal
         else:
-            assert Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
+            assert _Across.calls == 1 and ex.outcome == ["stuck"] and not bool(ex.success[0])
+
+
+class _Across(PLANNERS["vanilla"]):
+    """Its first plan's waypoint lies behind the wall at column 5 (walked by layer 0); later plans go straight."""
+
+    calls = 0
+
+    def solve(self, start, goal, *, budget, rng):
+        plan = super().solve(start, goal, budget=budget, rng=rng)
+        _Across.calls += 1
+        if _Across.calls == 1:
+            plan.waypoints = torch.cat([torch.tensor([[1.5, 8.5]]), plan.waypoints])  # behind the wall
+        plan.layer = 0
+        return plan
+
+
+def _run_across(env, agent, **kw):
+    _Across.calls = 0
+    s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[3.5, 1.5]])
+    tenv = with_policy_state(env, HierarchicalPolicy(agent))
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    return execute(_Across().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                   max_steps=80, waypoint_steps=1000, **kw)
+
+
+def test_the_stuck_test_defaults_to_h_squared_actions_and_twice_the_goal_threshold():
+    """The README's defaults: H^2 actions within twice the goal threshold; an executed episode is judged by them."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = plane_agent(2, 5, env)
+    assert stuck_settings(agent) == (25, pytest.approx(2 * float(env.spaces.goal_threshold.max())))
+    assert stuck_settings(agent, 8, 0.3) == (8, 0.3)
+    with pytest.raises(ValueError, match="stuck_window must be >= 1"):
+        stuck_settings(agent, 0)
+    # executed: pressed against the wall (``_Across``'s first waypoint), re-planned once stuck for the default 25 actions
+    ex = _run_across(env, agent, replan=True, stuck_window=None, stuck_radius=None)
+    assert int(ex.replans[0]) == 1 and ex.outcome == ["reached"]
+    assert 25 < int(ex.steps[0]) < 50  # (8 < steps < 30 with stuck_window=8)
 
 
 def _count_whole_hierarchy_starts(monkeypatch) -> list[int]:
