@@ -102,7 +102,10 @@ def evaluate_from_config(cfg: DictConfig, out_dir: str | Path) -> dict:
         rec = EvalRecording.make(cfg, env, agent, starts, goals, out_dir, tracker.run_id)
         rng = torch.Generator().manual_seed(cfg.seed)
         t0 = time.perf_counter()
-        setup_time = planner.prepare(rng)  # a roadmap's learning phase, reported apart from the queries
+        try:
+            setup_time = planner.prepare(rng)  # a roadmap's learning phase, reported apart from the queries
+        except ValueError as e:  # (e.g. a PRM on a checkpoint saved without its buffers)
+            raise EvalConfigError(f"planner={cfg.planner.name}: {e}") from None
         x = cfg.execute
         ex = execute(planner, agent, with_policy_state(env, HierarchicalPolicy(agent)), starts, goals, budget=budget, rng=rng,
                      max_steps=env.max_steps, waypoint_steps=x.waypoint_steps, replan=replan_setting(cfg), max_replans=x.max_replans,

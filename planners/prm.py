@@ -175,7 +175,8 @@ class BufferPRM(Planner):
         if rm is None or rm["version"] != version:
             n_avail = len(buf)
             if n_avail < 2:
-                raise ValueError(f"layer {self.layer}'s replay buffer holds {n_avail} transitions: train first (a roadmap needs >= 2)")
+                raise ValueError(f"layer {self.layer}'s replay buffer holds {n_avail} transitions (a roadmap needs >= 2): train "
+                                 "first, with train.save_buffers=true (a checkpoint saved without it holds no buffers)")
             n = min(self.n_nodes, n_avail)
             idx = torch.randperm(n_avail, generator=rng)[:n]
             states = buf.storage[idx][keys.T_STATE].to(self.context.device)

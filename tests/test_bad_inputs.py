@@ -118,6 +118,8 @@ EVALUATE = [
     (["checkpoint=missing/x.pt"], "no such checkpoint file"),
     (["checkpoint={text}", "logger=none"], "is not a readable checkpoint"),
     (["agent=oracle", "buckets=[10,5]"], "buckets must be >= 2 increasing distance edges"),
+    (["checkpoint={ckpt}", "planner=prm", "logger=none"], "planner=prm: layer 0's replay buffer holds 0 transitions"),
+    (["checkpoint={ckpt}", "planner=prm", "planner.layer=1", "logger=none"], "train first, with train.save_buffers=true"),
 ]
 
 
@@ -154,7 +156,7 @@ def test_evaluation_input(files, overrides, message, tmp_path, capsys):
 
 
 def test_the_catalogue_is_long_enough():
-    assert len(TRAIN) + len(EVALUATE) >= 30
+    assert (len(TRAIN), len(EVALUATE)) == (48, 29)  # the README's count
 
 
 @pytest.mark.parametrize("script, args, message", [
