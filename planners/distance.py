@@ -139,8 +139,8 @@ class LearnedDistance:
 
         A layer's Q counts its own actions, so it is flat (0) over everything one action reaches:
         with ``tie_tol`` set, states within ``tie_tol`` of the best are told apart by the finer
-        layers below (layer i-1's distance, then i-2's, ...), and remaining ties go to the lowest
-        index. ``tie_tol=None`` is the plain loop of Algorithm 3 (lowest index among exact ties).
+        layers below (layer i-1's distance, then i-2's, ...), and remaining ties go to the highest
+        index (in a tree: the newest node). ``tie_tol=None`` is the plain loop of Algorithm 3 (lowest index among exact ties).
         ``exclude (M,)`` bool: states never picked (their distance reads inf); at least one must be left.
         """
         d = self.to_many(i, states, goal)

@@ -67,6 +67,24 @@ def test_nearest_breaks_flat_q_ties_with_the_layer_below():
     assert j == 1  # layer 1 / layer 0 tell them apart: 1 away beats 2 and 4 away
 
 
+def test_ties_left_by_every_layer_go_to_the_newest_node_and_with_the_plain_loop_to_the_oldest():
+    """Two nodes equally far from the goal at every layer: with ``tie_tol`` the newest (highest index) wins, as
+    the README says; ``tie_tol=None`` is Algorithm 3's plain loop, whose first minimum is the oldest. The
+    planner's cached ``_nearest`` picks as ``LearnedDistance.nearest`` does."""
+    agent = plane_agent(3, 5, ENV)
+    dist = LearnedDistance(agent)
+    goal = torch.tensor([5.0, 5.0])
+    states = agent.spaces.f_goal_to_state(torch.tensor([[5.0, 3.0], [5.0, 7.0]]))
+    for tol in (1e-4, 0.3, 0.0):
+        assert dist.nearest(2, states, goal, tie_tol=tol)[0] == 1
+    assert dist.nearest(2, states, goal, tie_tol=None)[0] == 0
+    for tol, want in ((1e-4, 1), (0.3, 1), (None, 0)):
+        rrt = _rrt(agent, tie_tol=tol)
+        q = rrt.new_query(states[0], goal, BUDGET, torch.Generator())
+        rrt._add(q, torch.tensor([5.0, 7.0]), 0, 1.0)
+        assert rrt.answer(rrt._nearest(q, 2, goal.clone()))[0] == want  # (the node, its proposal)
+
+
 def test_layer1_interpolates_and_scales_layer0_threshold():
     g = torch.tensor([8.0, 1.5])
     s = torch.tensor([1.5, 1.5])
