@@ -8,7 +8,7 @@ from hac.policy import HierarchicalPolicy
 from hac.specs import with_policy_state
 from planners import PLANNERS
 from planners.base import Budget, PlanningContext
-from planners.comparison import summarize
+from planners.comparison import summarize, wilson_interval
 from planners.executor import execute, stuck_settings
 from planners.outcomes import StillClock, classify, still_at_end
 from tests.helpers import plane_agent
@@ -76,6 +76,34 @@ def test_summary_counts_outcome_rates():
     assert summarize(ex, torch.ones(4), [0, 10])["handed_over_rate"] == 0.5
     ex.handbacks = torch.tensor([0, 2, 1, 0])
     assert summarize(ex, torch.ones(4), [0, 10])["handbacks_mean"] == 0.75
+
+
+@pytest.mark.parametrize("k, n, lo, hi", [(3, 4, 0.3006, 0.9544), (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0),
+                                         (45, 50, 0.7864, 0.9565), (0, 0, 0.0, 1.0)])
+def test_the_success_interval_is_wilson_s(k, n, lo, hi):
+    """The README's "[lo, hi]" figures: the 95% Wilson score interval (published values)."""
+    assert wilson_interval(k, n) == (pytest.approx(lo, abs=1e-4), pytest.approx(hi, abs=1e-4))
+
+
+def test_the_summary_s_times_costs_and_path_ratios_on_a_hand_made_execution():
+    """Plan time median / p90, evaluations and waypoints per plan, the plan's length over the geodesic, the walked
+    path's over it for successes only, and success by distance in ``[from, to)`` buckets."""
+    from planners.executor import Execution
+
+    t = torch.tensor
+    ex = Execution(success=t([True, True, True, False]), steps=t([10, 20, 30, 40]), path_length=t([2.0, 3.0, 4.0, 100.0]),
+                   plan_time=t([0.1, 0.2, 0.3, 0.4]), q_evals=t([4, 4, 8, 8]), pi_evals=t([1, 2, 3, 4]), nodes=t([1, 1, 1, 1]),
+                   n_waypoints=t([1, 2, 3, 4]), plan_length=t([2.0, 4.0, 6.0, 8.0]), replans=t([0, 0, 1, 1]),
+                   outcome=["reached"] * 3 + ["timed_out"], status=["exact"] * 4)
+    s = summarize(ex, t([2.0, 2.0, 6.0, 12.0]), [0, 5, 10])
+    assert (s["success_rate"], s["success_ci95_low"], s["success_ci95_high"]) == (0.75, *map(pytest.approx, wilson_interval(3, 4)))
+    assert s["plan_time_median_s"] == pytest.approx(0.25) and s["plan_time_p90_s"] == pytest.approx(0.37)
+    assert (s["q_evals_per_plan"], s["pi_evals_per_plan"], s["waypoints_mean"], s["replans_mean"]) == (6.0, 2.5, 2.5, 0.5)
+    assert s["steps_success_mean"] == 20.0
+    assert s["plan_length_ratio_median"] == pytest.approx(1.0)  # 1, 2, 1, 2/3
+    assert s["path_length_ratio_median"] == pytest.approx(1.0)  # 1, 1.5, 2/3: the failed episode's 100 / 12 left out
+    assert s["success_by_distance"] == [{"from": 0, "to": 5, "episodes": 2, "success_rate": 1.0},
+                                        {"from": 5, "to": 10, "episodes": 1, "success_rate": 1.0}]  # 12: in no bucket
 
 
 def test_a_stuck_agent_is_replanned_from_where_it_stands():
