@@ -56,6 +56,45 @@ def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
             assert plan.stats.iterations <= 5  # the top layer's hops: a few iterations
 
 
+@pytest.mark.parametrize("name, layer", [("rrt_top", 2), ("rrt_l1", 1), ("prm_top", 2), ("prm_l1", 1)])
+def test_the_shipped_ant_planners_plan_for_the_layer_they_name(name, layer):
+    """The ant's planners as shipped (``conf/planner/rrt_top.yaml`` ...), on the oracle's FourRooms: exact plans of
+    cross-room pairs, walked by the layer each names (-1: the top); ``rrt_top`` / ``rrt_l1`` shortcut the path to
+    hops that layer deems within ``smooth_threshold`` (2) of its actions; ``rrt_l1``'s waypoints lie within
+    ``support_radius`` (0.25) of layer 0's buffer."""
+    from planners.comparison import cross_room_pairs
+
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 5, buffer_states=2000, seed=1)
+    small = ["planner.n_nodes=200"] if name.startswith("prm") else []  # (a dense 1000-node oracle roadmap: 80 s)
+    planner = make_planner(_planner_cfg(name, *small).planner).setup(PlanningContext(agent, goal_valid=env.is_free))
+    starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 3, 11)
+    planner.prepare(torch.Generator().manual_seed(0))
+    buffer = agent.spaces.f_state_to_goal(agent.layers[0].buffer.storage[:2000]["state"])
+    for s, g in zip(starts, goals):
+        plan = planner.solve(agent.spaces.f_goal_to_state(s), g, budget=Budget(max_time=None, max_iterations=300),
+                             rng=torch.Generator().manual_seed(0))
+        assert plan.status is Status.EXACT and plan.layer == layer, (name, plan.status, plan.layer)
+        pts = torch.cat([s[None], plan.waypoints])
+        if name.startswith("rrt"):
+            d = LearnedDistance(agent)(layer, agent.spaces.f_goal_to_state(pts[:-1]), agent.to_layer_goal(layer, pts[1:]))
+            assert bool((d < 2.0).all()), (name, d)
+        if name == "rrt_l1":
+            assert bool((torch.cdist(plan.waypoints[:-1], buffer).min(-1).values <= 0.25 + 1e-6).all())
+
+
+@pytest.mark.parametrize("kw, layer", [({"execute_layer": -1}, 2), ({"execute_layer": 1}, 1), ({"smooth": True, "smooth_layer": -1}, 2),
+                                       ({}, 0)])
+def test_the_layer_that_walks_the_plan_counts_from_the_top_when_negative(kw, layer):
+    agent = plane_agent(3, 5, ENV)
+    rrt = HACRRT(**kw).setup(PlanningContext(agent, goal_valid=ENV.is_free))
+    plan = rrt.solve(torch.tensor([1.5, 1.5]), torch.tensor([3.5, 3.5]), budget=Budget(max_time=None, max_iterations=50),
+                     rng=torch.Generator())
+    assert plan.layer == layer
+    with pytest.raises(ValueError, match=r"execute_layer must be in \[0, 2\]"):
+        HACRRT(execute_layer=3).setup(PlanningContext(agent, goal_valid=ENV.is_free))
+
+
 def test_the_held_out_mazes_are_hard_for_the_paper_algorithm():
     """Algorithms 2-4 as written (layer 1 moved 2 cells along the straight line, no goal connection,
     no blocking) leave most spiral queries approximate in the same budget: the test above is not easy."""
