@@ -85,6 +85,27 @@ def test_ties_left_by_every_layer_go_to_the_newest_node_and_with_the_plain_loop_
         assert rrt.answer(rrt._nearest(q, 2, goal.clone()))[0] == want  # (the node, its proposal)
 
 
+def test_interp_retries_tries_a_rejected_subgoal_again_at_half_the_distance():
+    """Layer 0 reaches only what lies within 1.5 (``-Q_0`` 1, else 4 against the threshold 3): layer 1's subgoals
+    2 away are all rejected; with one retry each comes back at 1 away along the same line and passes."""
+    q0 = lambda s, g, a: torch.where((g - s[..., :2]).norm(dim=-1) > 1.5, -4.0, -1.0)  # noqa: E731
+    agent = plane_agent(2, 5, ENV, q0=q0)
+    s, g = torch.tensor([1.5, 1.5]), torch.tensor([1.5, 9.5])
+    kw = dict(interp_dist=2.0, thresholds=3.0, scale_threshold=False, goal_bias=1.0, random_goal_prob=0.0)
+    rrt = _rrt(agent, interp_retries=0, **kw)
+    plan = rrt.solve(s, g, budget=Budget(max_time=None, max_iterations=50), rng=torch.Generator())
+    assert plan.status is Status.FAILED and plan.stats.nodes == 1
+    rejected = rrt.planner_data().rejected
+    assert len(rejected) and torch.allclose((rejected - s).norm(dim=-1), torch.tensor(2.0))
+    rrt = _rrt(agent, interp_retries=1, **kw)
+    plan = rrt.solve(s, g, budget=Budget(max_time=None, max_iterations=50), rng=torch.Generator())
+    assert plan.status is Status.EXACT
+    tree = rrt.tree
+    edges = tree.edges()
+    hops = (tree.nodes[edges[:, 1]] - tree.nodes[edges[:, 0]]).norm(dim=-1)
+    assert len(hops) >= 7 and torch.allclose(hops[:-1], torch.tensor(1.0))  # each node 1 further (the last: to the goal)
+
+
 def test_layer1_interpolates_and_scales_layer0_threshold():
     g = torch.tensor([8.0, 1.5])
     s = torch.tensor([1.5, 1.5])
