@@ -158,6 +158,44 @@ def test_sac_actor_loss_holds_the_temperature_term_and_its_gradient_sign():
     assert layer.critic.net.weights[0].grad is None  # the critic is a constant in the actor's loss
 
 
+def test_sac_s_default_target_entropy_is_minus_twice_the_action_dimension():
+    layer = _sac_layer()  # target_entropy None: -2 x dim A = -4 on the point maze
+    b, eps = _batch(), torch.randn(16, 2)
+    actor_loss(layer.actor, layer.critic, b, layer.loss_cfg, {"actor": eps}, layer.log_alpha).backward()
+    with torch.no_grad():
+        _, logp, _ = layer.actor.sample(b[keys.T_STATE], b[keys.T_GOAL], eps)
+    assert torch.allclose(layer.log_alpha.grad, -(logp - 4.0).mean().reshape(1), atol=1e-5)
+
+
+def _ddpg_layer(objective: str, reg: float) -> HACLayer:
+    sp = _spaces()
+    cfg = LossConfig(algo="ddpg", actor_objective=objective, actor_reg=reg)
+    return HACLayer(0, sp.state, sp.goal, sp.action, H, cfg, n_critics=2, target_tau=0.005, batch_size=16, buffer_size=100)
+
+
+def test_the_logit_objective_is_the_critic_s_mean_logit_plus_the_pre_tanh_penalty():
+    layer, b = _ddpg_layer("logit", 0.05), _batch()
+    loss = actor_loss(layer.actor, layer.critic, b, layer.loss_cfg)
+    with torch.no_grad():
+        s, g = b[keys.T_STATE], b[keys.T_GOAL]
+        pre = layer.actor.pre_tanh(s, g)
+        ref = layer.critic.logits(s, g, layer.actor.squash(s, pre)).mean() + 0.05 * (pre**2).mean()
+    assert torch.allclose(loss, ref, atol=1e-6)
+
+
+def test_a_critic_that_reads_minus_h_everywhere_gives_the_logit_objective_a_gradient_and_q_none():
+    """Why the default minimises the logit: a sigmoid critic saturated at -H (early in training, far goals) has no
+    slope in the action, so maximising Q teaches the actor nothing there."""
+    grads = {}
+    for objective in ("q", "logit"):
+        layer, b = _ddpg_layer(objective, 0.0), _batch()
+        with torch.no_grad():
+            layer.critic.net.biases[-1].fill_(1e4)  # z huge: Q = -H on every action
+        actor_loss(layer.actor, layer.critic, b, layer.loss_cfg).backward()
+        grads[objective] = sum(float(p.grad.abs().sum()) for p in layer.actor.parameters() if p.grad is not None)
+    assert grads["q"] == 0.0 and grads["logit"] > 1e-3
+
+
 def test_sac_acts_with_its_mean_at_test_time_and_samples_while_exploring():
     agent = make_agent(k=1, H=H, n_critics=2)
     sp = agent.spaces
