@@ -4,6 +4,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from rerun.chunk import RrdReader
@@ -80,6 +81,24 @@ def test_oracle_qmap_matches_the_geodesic_distance():
     agent = OracleAgent(ENV, 3, 5, buffer_states=0)
     _, corr = QMapProbe(ENV.walls, torch.tensor([10.5, 10.5]), ENV.geodesic, per_cell=2)(agent)
     assert corr[1] > 0.98  # layer 1 spans the maze without saturating (layer 2 is flat: 0 everywhere)
+
+
+@pytest.mark.parametrize("goal", [[10.5, 10.5], None])
+def test_python_m_analysis_qmap_writes_the_maps_the_recording_and_its_goal(goal, tmp_path):
+    """``python -m analysis.qmap agent=oracle [goal=...]``'s recipe: qmaps.png, recording.rrd with every layer's
+    map and the geodesic one, the goal asked for (or the default one), a rank correlation per layer."""
+    from analysis.qmap import qmap_from_config
+    from analysis.qmap_probe import default_qmap_goal
+
+    over = ["agent=oracle", "agent.buffer_states=0", "per_cell=2"] + ([f"goal=[{goal[0]},{goal[1]}]"] if goal else [])
+    with initialize_config_dir(str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        cfg = compose("qmap", overrides=over)
+    r = qmap_from_config(cfg, tmp_path)
+    assert (tmp_path / "qmaps.png").stat().st_size > 0 and Path(r["rrd"]) == tmp_path / "recording.rrd"
+    assert r["goal"] == (goal or default_qmap_goal(ENV).tolist())
+    assert len(r["rank_corr"]) == 3 and r["rank_corr"][1] > 0.9
+    chunks = _chunks(tmp_path / "recording.rrd")
+    assert {"/maze/qmap/layer_0", "/maze/qmap/layer_1", "/maze/qmap/layer_2", "/maze/geodesic"} <= set(chunks)
 
 
 def test_tree_in_the_recording_is_the_planners_tree(tmp_path):
