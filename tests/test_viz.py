@@ -83,7 +83,7 @@ def test_oracle_qmap_matches_the_geodesic_distance():
     assert corr[1] > 0.98  # layer 1 spans the maze without saturating (layer 2 is flat: 0 everywhere)
 
 
-@pytest.mark.parametrize("goal", [[10.5, 10.5], None])
+@pytest.mark.parametrize("goal", [[1.5, 9.5], None])  # (the default: [10.5, 10.5])
 def test_python_m_analysis_qmap_writes_the_maps_the_recording_and_its_goal(goal, tmp_path):
     """``python -m analysis.qmap agent=oracle [goal=...]``'s recipe: qmaps.png, recording.rrd with every layer's
     map and the geodesic one, the goal asked for (or the default one), a rank correlation per layer."""
