@@ -324,6 +324,37 @@ def test_a_discounted_critic_s_reach_bound_counts_the_actions_its_q_fits_below_m
     assert prm._reach_bound().tolist() == pytest.approx([3.5, 3.5])
 
 
+def test_the_executor_rechooses_the_prm_s_waypoint_from_where_each_episode_stands():
+    """Closed loop: while the episodes run, the executor asks the PRM for the next waypoint from the states the
+    agents are in (not the first plan's list), and each answer is a roadmap node or the episode's goal."""
+    from hac.policy import HierarchicalPolicy
+    from hac.specs import with_policy_state
+    from planners.comparison import cross_room_pairs
+    from planners.executor import execute
+
+    env, agent, prm = _oracle_prm(150)
+    prm.prepare(torch.Generator().manual_seed(0))
+    starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 2, 3)
+    tenv = with_policy_state(PointMazeEnv(num_envs=2, seed=0), HierarchicalPolicy(agent))
+    calls, select = [], prm.select_waypoints
+
+    def spy(states, plans):
+        out = select(states, plans)
+        calls.append((states.clone(), out.clone()))
+        return out
+
+    prm.select_waypoints = spy
+    ex = execute(prm, agent, tenv, starts, goals, budget=Budget(max_time=None, max_iterations=100), rng=torch.Generator(),
+                 max_steps=400)
+    assert bool(ex.success.all())
+    assert len(calls) > 2
+    away = [float(torch.cdist(agent.spaces.f_state_to_goal(st), starts).min()) for st, _ in calls[1:]]
+    assert max(away) > 1.0  # asked from where the agents had walked to, far from every start
+    nodes = torch.cat([prm._roadmap["nodes"], goals])
+    for _, out in calls:
+        assert bool((torch.cdist(out, nodes).min(-1).values < 1e-2).all())  # (float32 round trips through S)
+
+
 def _shipped_prm(env, agent, *overrides: str):
     with initialize_config_dir(str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
         cfg = compose("evaluate", overrides=["planner=prm", *overrides]).planner
