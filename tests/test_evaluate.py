@@ -48,6 +48,18 @@ def test_every_planner_evaluates_the_same_pairs_with_the_oracle(oracle_reports):
     assert reports["rrt"]["summary"]["q_evals_per_plan"] > 0
 
 
+def test_the_roadmap_is_built_before_the_queries_outside_their_budget(conf_dir, tmp_path):
+    """``prepare`` builds the PRM's roadmap outside any solve's budget and is reported as ``setup_time_s``: with
+    a budget of 2 iterations (of 10 distance rows each) a roadmap built inside the solves would leave every
+    plan FAILED; here every plan is made."""
+    r = evaluate_from_config(_cfg(conf_dir, "agent=oracle", "planner=prm", "planner.n_nodes=120", "planner.sparsify=null",
+                                  "planner.pairs_per_iteration=10", "budget.max_time=null", "budget.max_iterations=2"),
+                             tmp_path / "prm")
+    s = r["summary"]
+    assert "failed" not in s["status"] and s["success_rate"] == 1.0 and s["setup_time_s"] > 0
+    assert evaluate_from_config(_cfg(conf_dir, "agent=oracle", "planner=vanilla"), tmp_path / "v")["summary"]["setup_time_s"] == 0.0
+
+
 def test_comparison_table_and_plot(oracle_reports, tmp_path):
     out, _ = oracle_reports
     reports = load_reports([out])
