@@ -1,5 +1,6 @@
 """Hydra multiruns tracked in MLflow: parent and child runs, failed jobs, the sweep table and figure."""
 
+import math
 import os
 import subprocess
 import sys
@@ -129,3 +130,54 @@ def test_experiment_recipes_compose():
         assert c.hydra.sweeper.params["planner"] == "vanilla,rrt,prm"
         c = compose("train", overrides=["+experiment=train_seeds_layers"], return_hydra_config=True)
         assert c.hydra.sweeper.params["layers"] == "2,3"
+
+
+def _fake_sweep(tmp_path, axes: dict[str, list[str]]):
+    """A parent run and one finished child per setting, tagged as a multirun tags them, with evaluation metrics."""
+    import itertools
+
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'sweep.db'}"
+    client = MlflowClient(uri)
+    exp = client.create_experiment("sweep")
+    parent = client.create_run(exp, tags={"kind": "sweep"}).info.run_id
+    for k, combo in enumerate(itertools.product(*axes.values())):
+        tags = {"mlflow.parentRunId": parent, "sweep.episodes": "2", **{f"sweep.{a}": v for a, v in zip(axes, combo)}}
+        run = client.create_run(exp, tags=tags, run_name=f"job{k}").info.run_id
+        for m, v in (("success_rate", 0.5 + 0.1 * k), ("success_ci95_low", 0.1 * k), ("success_ci95_high", 0.9),
+                     ("plan_time_median_s", 0.01), ("path_length_ratio_median", 1.25)):
+            client.log_metric(run, m, v)
+        client.set_terminated(run)
+    return uri, parent
+
+
+@pytest.mark.parametrize("axes, heatmap", [({"planner.thresholds": ["2.0", "3.0", "4.0"]}, False),
+                                           ({"planner.thresholds": ["2.0", "3.0"], "planner.interp_dist": ["0.5", "1.0"]}, True)])
+def test_the_sweep_table_holds_each_setting_s_figures_and_the_figure_fits_the_axes(axes, heatmap, tmp_path, monkeypatch):
+    """``sweep_table.md``: a row per job with success, its interval, planning time and path ratio; the values every
+    job shares in one line; a line plot over one swept axis, a heatmap over two. ``python -m analysis.sweep <dir>``
+    writes them again."""
+    import matplotlib.axes
+
+    from analysis import sweep
+
+    uri, parent = _fake_sweep(tmp_path, axes)
+    shown = []
+    imshow = matplotlib.axes.Axes.imshow
+    monkeypatch.setattr(matplotlib.axes.Axes, "imshow", lambda self, *a, **kw: shown.append(1) or imshow(self, *a, **kw))
+    s = sweep.summarize_sweep(parent, tmp_path / "out", uri)
+    md = (tmp_path / "out" / "sweep_table.md").read_text()
+    assert md.startswith("Same in every job: `episodes=2`")
+    head = next(line for line in md.splitlines() if line.startswith("| planner."))
+    for col in ("status", "success", "ci low", "ci high", "plan time median (s)", "path / geodesic"):
+        assert f"| {col} |" in head
+    rows = [line for line in md.splitlines() if "| FINISHED |" in line]
+    assert len(rows) == s["jobs"] == math.prod(len(v) for v in axes.values())
+    assert "| 0.5 | 0 | 0.9 | 0.01 |" in rows[0] and "| 1.25 |" in rows[0]
+    assert bool(shown) == heatmap and s["figure"].name == "sweep_heatmap.png" and s["figure"].stat().st_size > 1000
+    (tmp_path / "out" / "sweep_table.md").unlink()
+    (tmp_path / "out" / sweep.PARENT_FILE).write_text(parent)
+    monkeypatch.setattr(sys, "argv", ["sweep", str(tmp_path / "out"), "--tracking-uri", uri])
+    sweep.main()
+    assert (tmp_path / "out" / "sweep_table.md").read_text() == md
