@@ -110,3 +110,33 @@ def test_stacked_updates_keep_each_layers_optimizer_state_and_resume_from_it():
         up.step(batches[3])
     for p, q, r in zip(b.parameters(), c.parameters(), d.parameters()):
         assert torch.allclose(p, q, atol=1e-6) and torch.allclose(p, r, atol=1e-6)
+
+
+@pytest.mark.parametrize("stacked", [True, False])
+def test_a_point_maze_training_takes_the_stacked_path_unless_told_not_to(stacked, tmp_path, monkeypatch):
+    """The README's claim: FourRooms' layers (same shapes) update in one stacked pass by default, and
+    ``train.stacked_updates=false`` turns it off (each layer's own update then)."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from analysis.train_run import train_from_config
+
+    calls = {"stacked": 0, "layer": 0}
+    step, update = StackedUpdate.step, HACLayer.update
+
+    def counted_step(self, *a, **kw):
+        calls["stacked"] += 1
+        return step(self, *a, **kw)
+
+    def counted_update(self, *a, **kw):
+        calls["layer"] += 1
+        return update(self, *a, **kw)
+
+    monkeypatch.setattr(StackedUpdate, "step", counted_step)
+    monkeypatch.setattr(HACLayer, "update", counted_update)
+    with initialize_config_dir(str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["debug=ci", "train.total_steps=800", "train.learning_starts=200", "train.eval_every=100000",
+                                          f"train.stacked_updates={str(stacked).lower()}"])
+    train_from_config(cfg, tmp_path)
+    assert (calls["stacked"] > 0, calls["layer"] > 0) == (stacked, not stacked), calls
