@@ -171,6 +171,17 @@ def test_the_command_line_prints_the_message_alone(script, args, message, tmp_pa
     assert "Traceback" not in out.stderr + out.stdout
 
 
+@pytest.mark.parametrize("script, args", [("train.py", ["layers=0"]), ("evaluate.py", ["agent=oracle", "episodes=0"])])
+def test_a_bad_value_is_refused_before_the_heavy_imports(script, args, tmp_path):
+    """The README's "before the heavy imports": the check runs before TorchRL, MLflow, MuJoCo or Rerun are imported."""
+    heavy = ("torchrl", "mlflow", "mujoco", "rerun")
+    code = (f"import atexit, runpy, sys; atexit.register(lambda: print('LOADED', [m for m in {heavy!r} if m in sys.modules]));"
+            f" sys.argv = [{script!r}, *{args!r}, 'hydra.run.dir={tmp_path}']; runpy.run_path({script!r}, run_name='__main__')")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "LOADED []" in out.stdout, out.stdout
+
+
 def test_a_disconnected_maze_is_refused_before_training(tmp_path):
     from hac.config import check_map
     from hac.errors import ConfigError
