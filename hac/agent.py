@@ -62,8 +62,10 @@ class HACAgent(nn.Module):
     def pi(self, i: int, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         return self.layers[i].pi(s, g)
 
-    def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
-        return self.layers[i].Q(s, g, a, reduce)
+    def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean",
+          cap: float | None = None) -> torch.Tensor:
+        """Layer i's ``Q``; ``cap``: only distances ``-Q < cap`` need be exact (``HACLayer.Q``)."""
+        return self.layers[i].Q(s, g, a, reduce) if cap is None else self.layers[i].Q(s, g, a, reduce, cap=cap)
 
     def pi_and_Q(self, parts, reduce: str | None = "mean") -> list[tuple[torch.Tensor, torch.Tensor]]:
         """``(Q_i(s, g, pi_i(s, g)), pi_i(s, g))`` for each ``(i, s, g)`` of ``parts``: what one round of a

@@ -93,23 +93,48 @@ class HACLayer(nn.Module):
         """``(B, dim S), (B, dim goal) -> (B, dim action)``"""
         return self.actor(s, g)
 
-    def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
+    def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean",
+          cap: float | None = None) -> torch.Tensor:
         """``(B,)`` Q value (ensemble ``mean`` or ``min``; ``None`` keeps ``(n, B)``). A distributional
         critic also gives ``"q<level>"`` (e.g. ``"q0.9"``): minus the ``level``-quantile of the actions
-        still to go, the ensemble's most pessimistic (a planner's cautious distance)."""
+        still to go, the ensemble's most pessimistic (a planner's cautious distance).
+
+        ``cap`` (with ``min`` or ``q<level>``, the pessimistic reduces): only distances ``-Q < cap`` need be
+        exact. The critics are then asked one at a time, each only on the rows whose distance still reads
+        below ``cap``; a row at or past it keeps the value it has, still ``>= cap`` (what the PRM needs of a
+        pair that is no edge)."""
+        level = None
         if isinstance(reduce, str) and reduce.startswith("q"):
             if not isinstance(self.critic, CategoricalCritic):
                 raise ValueError(f"a quantile distance ({reduce!r}) needs a distributional critic (agent.critic=distributional)")
             level = float(reduce[1:])
             if not 0 < level < 1:
                 raise ValueError(f"the quantile level must be in (0, 1), got {reduce!r}")
-            return self.critic.quantile(s, g, a, level).min(0).values
-        if reduce not in (None, "mean", "min"):
+        elif reduce not in (None, "mean", "min"):
             raise ValueError(f"the critic ensemble's reduce must be mean, min or q<level> (e.g. q0.9), got {reduce!r}")
+        if cap is not None and reduce is not None and reduce != "mean" and self.critic.net.n > 1 and s.dim() == 2:
+            return self._capped(s, g, a, level, cap)
+        if level is not None:
+            return self.critic.quantile(s, g, a, level).min(0).values
         q = self.critic(s, g, a)
         if reduce is None:
             return q
         return q.min(0).values if reduce == "min" else q.mean(0)
+
+    def _capped(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, level: float | None, cap: float) -> torch.Tensor:
+        """``Q`` with ``cap`` (see ``Q``): member by member, on the rows still below ``cap``."""
+        def member(m: int, rows) -> torch.Tensor:
+            if level is None:
+                return self.critic(s[rows], g[rows], a[rows], member=m)[0]
+            return self.critic.quantile(s[rows], g[rows], a[rows], level, member=m)[0]
+
+        q = member(0, slice(None))
+        for m in range(1, self.critic.net.n):
+            rows = torch.nonzero(q > -cap).reshape(-1)
+            if not len(rows):
+                break
+            q[rows] = torch.minimum(q[rows], member(m, rows))
+        return q
 
     def forward(self, batch, noise: dict[str, torch.Tensor] | None, actor_step: bool) -> dict[str, torch.Tensor]:
         """This layer's losses on ``batch`` (a TensorDict or a dict of its tensors): the critic's TD

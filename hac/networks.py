@@ -74,24 +74,29 @@ class EnsembleMLP(nn.Module):
             raise ValueError(f"weights of {m} networks are not whole ensembles of {self.n}")
         return None if m == self.n else m // self.n
 
-    def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        """``detach``: use the weights as constants (gradients flow to ``x`` only)."""
+    def forward(self, x: torch.Tensor, detach: bool = False, member: int | None = None) -> torch.Tensor:
+        """``detach``: use the weights as constants (gradients flow to ``x`` only). ``member``: only that
+        network of the ensemble, ``(1, ..., out)`` (not with stacked parameters)."""
         n, L, d_in = self.n, self.stacked_layers, x.shape[-1]
+        if member is not None and L is not None:
+            raise ValueError("an ensemble member alone is not supported with stacked parameters")
         if L is None:
             batch = x.shape[:-1]
-            single = n == 1  # plain addmm: about half the cost of a batched matmul for one network
+            single = n == 1 or member is not None  # plain addmm: about half the cost of a batched matmul for one network
             h = x.reshape(-1, d_in) if single else x.reshape(1, -1, d_in).expand(n, -1, -1)
         else:
             batch, single = x.shape[1:-1], False
             h = x if n == 1 and x.dim() == 3 else x.reshape(L, 1, -1, d_in).expand(L, n, -1, d_in).reshape(L * n, -1, d_in)
-        last = len(self.weights) - 1
+        last, pick = len(self.weights) - 1, member or 0
         # the ParameterLists' own dicts: iterating the lists costs more than a small layer's matmul
         for k, (w, b) in enumerate(zip(self.weights._parameters.values(), self.biases._parameters.values())):
             if detach:
                 w, b = w.detach(), b.detach()
-            h = torch.addmm(b[0], h, w[0]) if single else torch.baddbmm(b, h, w)
+            h = torch.addmm(b[pick], h, w[pick]) if single else torch.baddbmm(b, h, w)
             if k < last:
                 h = torch.relu(h)
+        if member is not None:
+            n = 1
         return h.reshape(n, *batch, h.shape[-1]) if L is None else h.reshape(L, n, *batch, h.shape[-1])
 
 
@@ -219,14 +224,16 @@ class BoundedCritic(nn.Module):
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
 
-    def logits(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
+    def logits(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False,
+               member: int | None = None) -> torch.Tensor:
         """``z`` with ``Q = -H * sigmoid(z)``: Q falls as z rises, and z's gradient never vanishes.
-        ``detach``: the critic's weights act as constants (for the actor's loss)."""
+        ``detach``: the critic's weights act as constants (for the actor's loss). ``member``: that critic only."""
         x = torch.cat([*_inputs(self, s, g), (a - self.a_c) / self.a_h], -1)
-        return self.net(self.features(x), detach)[..., 0] + self.q_offset
+        return self.net(self.features(x), detach, member)[..., 0] + self.q_offset
 
-    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        return -self.H * torch.sigmoid(self.logits(s, g, a, detach))
+    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False,
+                member: int | None = None) -> torch.Tensor:
+        return -self.H * torch.sigmoid(self.logits(s, g, a, detach, member))
 
 
 class CategoricalCritic(nn.Module):
@@ -254,19 +261,22 @@ class CategoricalCritic(nn.Module):
                         ("g_h", goal.half_range), ("a_c", action.center), ("a_h", action.half_range)):
             self.register_buffer(name, t.clone().float())
 
-    def log_probs(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        """``log P(d = j)``, ``(n, ..., H + 1)``. ``detach``: the weights act as constants."""
+    def log_probs(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False,
+                  member: int | None = None) -> torch.Tensor:
+        """``log P(d = j)``, ``(n, ..., H + 1)``. ``detach``: the weights act as constants. ``member``: that
+        critic only (``(1, ..., H + 1)``)."""
         x = torch.cat([*_inputs(self, s, g), (a - self.a_c) / self.a_h], -1)
-        return torch.log_softmax(self.net(self.features(x), detach) + self.logit_offset, -1)
+        return torch.log_softmax(self.net(self.features(x), detach, member) + self.logit_offset, -1)
 
     def logits(self, s, g, a, detach: bool = False):
         raise ValueError("the distributional critic has no sigmoid logit: use agent.actor_objective=q with agent.critic=distributional")
 
-    def quantile(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, level: float) -> torch.Tensor:
+    def quantile(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, level: float, member: int | None = None) -> torch.Tensor:
         """``-d_level``: minus the ``level``-quantile of the steps to go (``level`` 0.9: a pessimistic
         distance), ``(n, ...)``."""
-        cdf = self.log_probs(s, g, a).exp().cumsum(-1)
+        cdf = self.log_probs(s, g, a, member=member).exp().cumsum(-1)
         return -(cdf < level).sum(-1).clamp(max=self.H).float()
 
-    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        return (self.log_probs(s, g, a, detach).exp() * self.atoms).sum(-1)
+    def forward(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, detach: bool = False,
+                member: int | None = None) -> torch.Tensor:
+        return (self.log_probs(s, g, a, detach, member).exp() * self.atoms).sum(-1)

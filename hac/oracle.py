@@ -102,7 +102,9 @@ class OracleLayer(nn.Module):
             return None
         return m
 
-    def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean") -> torch.Tensor:
+    def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean",
+          cap: float | None = None) -> torch.Tensor:
+        """(``cap`` changes nothing: the oracle is one exact critic.)"""
         memo = self._recall(s, g, a)
         shape, (s2, g2, a2) = self._flat(s[..., :2], g[..., :2], a)
         if memo is not None and self.index > 0:

@@ -52,18 +52,22 @@ class LearnedDistance:
         return self.agent.pi(i, s, g)
 
     @torch.no_grad()
-    def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, cap: float | None = None) -> torch.Tensor:
         self.stats.q_evals += int(s.shape[0])
         self.stats.passes += 1
-        return self.agent.Q(i, s, g, a, reduce=self.reduce)
+        if cap is None:
+            return self.agent.Q(i, s, g, a, reduce=self.reduce)
+        return self.agent.Q(i, s, g, a, reduce=self.reduce, cap=cap)
 
     @torch.no_grad()
-    def __call__(self, i: int, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        """``(N, dim S), (N, dim goal_i) -> (N,)``: ``-Q_i(s, g, pi_i(s, g))`` (chunked)."""
+    def __call__(self, i: int, s: torch.Tensor, g: torch.Tensor, cap: float | None = None) -> torch.Tensor:
+        """``(N, dim S), (N, dim goal_i) -> (N,)``: ``-Q_i(s, g, pi_i(s, g))`` (chunked). ``cap``: only
+        distances below it need be exact, the others read ``>= cap`` (a pessimistic ensemble then asks its
+        critics one at a time, each on the rows still below: ``HACLayer.Q``)."""
         out = []
         for j in range(0, s.shape[0], self.chunk):
             sj, gj = s[j : j + self.chunk], g[j : j + self.chunk]
-            out.append(-self.Q(i, sj, gj, self.pi(i, sj, gj)))
+            out.append(-self.Q(i, sj, gj, self.pi(i, sj, gj), cap))
         return torch.cat(out) if out else torch.zeros(0, device=s.device)
 
     @torch.no_grad()
@@ -116,12 +120,13 @@ class LearnedDistance:
         """Distances from every state ``(M, dim S)`` to one goal ``(dim goal_i,)``: ``(M,)``."""
         return self(i, states, goal.expand(states.shape[0], -1))
 
-    def from_one(self, i: int, state: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """Distances from one state ``(dim S,)`` to every goal ``(M, dim goal_i)``: ``(M,)``."""
-        return self(i, state.expand(goals.shape[0], -1), goals)
+    def from_one(self, i: int, state: torch.Tensor, goals: torch.Tensor, cap: float | None = None) -> torch.Tensor:
+        """Distances from one state ``(dim S,)`` to every goal ``(M, dim goal_i)``: ``(M,)`` (``cap``: as in ``__call__``)."""
+        return self(i, state.expand(goals.shape[0], -1), goals, cap)
 
-    def pairwise(self, i: int, states: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """``D[u, w] = d_i(states[u], goals[w])``, ``(M, N)``, one batched pass per chunk of rows."""
+    def pairwise(self, i: int, states: torch.Tensor, goals: torch.Tensor, cap: float | None = None) -> torch.Tensor:
+        """``D[u, w] = d_i(states[u], goals[w])``, ``(M, N)``, one batched pass per chunk of rows (``cap``: as
+        in ``__call__``)."""
         M, N = states.shape[0], goals.shape[0]
         rows = max(1, self.chunk // max(N, 1))
         out = []
@@ -129,7 +134,7 @@ class LearnedDistance:
             su = states[u : u + rows]
             s = su.unsqueeze(1).expand(-1, N, -1).reshape(-1, states.shape[-1])
             g = goals.unsqueeze(0).expand(su.shape[0], -1, -1).reshape(-1, goals.shape[-1])
-            out.append(self(i, s, g).reshape(su.shape[0], N))
+            out.append(self(i, s, g, cap).reshape(su.shape[0], N))
         return torch.cat(out) if out else torch.zeros(0, N, device=states.device)
 
     def nearest(self, i: int, states: torch.Tensor, goal: torch.Tensor, tie_tol: float | None = 1e-4,

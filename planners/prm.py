@@ -113,14 +113,16 @@ class BufferPRM(Planner):
 
     def _pair_steps(self, states: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
         """``S[u, w]``: layer actions from ``states[u]`` to the layer goal ``goals[w]`` (``(M, N)``), the
-        critic asked only where ``prune_by_reach`` lets the pair be an edge (``inf`` elsewhere)."""
-        L = self.layer
+        critic asked only where ``prune_by_reach`` lets the pair be an edge (``inf`` elsewhere); exact below
+        ``max_dist`` (an edge), elsewhere ``>= max_dist``: a pessimistic critic ensemble skips its other
+        critics on a pair the first already puts at or past it (``HACLayer.Q``'s ``cap``)."""
+        L, cap = self.layer, self._cap
         if self._bound is None:
-            return self._steps(self.dist.pairwise(L, states, goals))
+            return self._steps(self.dist.pairwise(L, states, goals, cap))
         u, w = torch.nonzero(self.dist.within(L, states.unsqueeze(1), goals.unsqueeze(0), self._bound), as_tuple=True)
         out = torch.full((states.shape[0], goals.shape[0]), float("inf"), device=states.device)
         if len(u):
-            out[u, w] = self._steps(self.dist(L, states[u], goals[w]))
+            out[u, w] = self._steps(self.dist(L, states[u], goals[w], cap))
         return out
 
     def clear(self) -> None:
@@ -273,6 +275,12 @@ class BufferPRM(Planner):
         """-Q -> actions to go (the reaching action included)."""
         return d + 1.0
 
+    @property
+    def _cap(self) -> float:
+        """The distance (``-Q``) below which a pass must be exact: an edge's steps ``1 - Q`` are below ``max_dist``
+        (``LearnedDistance``'s ``cap``; what is masked as no edge may read anything at or past it)."""
+        return self.max_dist - 1.0
+
     def _masked(self, d: torch.Tensor) -> torch.Tensor:
         return torch.where(d < self.max_dist, d, torch.full_like(d, float("inf")))
 
@@ -301,7 +309,7 @@ class BufferPRM(Planner):
             clock.tick()  # the queries themselves
             rm, L = self._roadmap, self.layer
             st, gl = torch.stack([q[0] for q in queries]), torch.stack([q[1] for q in queries])
-            d_start = self._masked(self._steps(self.dist.pairwise(L, st, self._targets(rm["nodes"]))))  # (B, N)
+            d_start = self._masked(self._steps(self.dist.pairwise(L, st, self._targets(rm["nodes"]), self._cap)))  # (B, N)
             to_goal_raw = self._steps(self.dist.pairwise(L, rm["states"], self._targets(gl)))  # (N, B): node -> goal
             direct = self._steps(self.dist(L, st, self._targets(gl)))  # (B,)
             stats = self.dist.stats
@@ -370,7 +378,7 @@ class BufferPRM(Planner):
         agent, targets = self.context.agent, self._targets(rm["nodes"])
         st, gl = states[live], goals[live]
         d_goal = self._steps(self.dist(L, st, self._targets(gl)))
-        d = self._masked(self._steps(self.dist.pairwise(L, st, targets)))  # (b, N)
+        d = self._masked(self._steps(self.dist.pairwise(L, st, targets, self._cap)))  # (b, N)
         here = reached(agent.achieved(L, st).unsqueeze(1), targets.unsqueeze(0), agent.goal_threshold(L))
         d = torch.where(here, torch.full_like(d, float("inf")), d)
         total = d + torch.stack([plans[k].query["to_goal"] for k in live])
@@ -390,7 +398,7 @@ class BufferPRM(Planner):
         if d_goal < self.max_dist:
             return goal
         agent, targets = self.context.agent, self._targets(rm["nodes"])
-        d = self._masked(self._steps(self.dist.from_one(L, state, targets)))
+        d = self._masked(self._steps(self.dist.from_one(L, state, targets, self._cap)))
         here = reached(agent.achieved(L, state).unsqueeze(0), targets, agent.goal_threshold(L))
         d = torch.where(here, torch.full_like(d, float("inf")), d)  # passed already: never pick where we stand
         total = d + plan.query["to_goal"]

@@ -41,7 +41,7 @@ class ScriptedLayer(nn.Module):
     def pi(self, s, g):
         return self._pi(s, g)
 
-    def Q(self, s, g, a, reduce="mean"):
+    def Q(self, s, g, a, reduce="mean", cap=None):
         return self._q(s, g, a)
 
 

@@ -240,7 +240,7 @@ def test_a_distributional_layer_gives_planners_a_pessimistic_quantile_distance()
     sp = _spaces()
     layer = HACLayer(0, sp.state, sp.goal, sp.action, H, LossConfig(critic="distributional", actor_objective="q"), n_critics=2)
     probs = torch.tensor([[0.5, 0.0, 0.3, 0.0, 0.2, 0.0], [0.1, 0.1, 0.1, 0.6, 0.1, 0.0]])  # the two members
-    layer.critic.log_probs = lambda s, g, a, detach=False: probs.log().unsqueeze(1).expand(2, len(s), H + 1)
+    layer.critic.log_probs = lambda s, g, a, detach=False, member=None: probs.log().unsqueeze(1).expand(2, len(s), H + 1)
     s = torch.zeros(3, 2)
     assert torch.allclose(layer.Q(s, s, s, reduce="mean"), torch.full((3,), -(1.4 + 2.5) / 2))
     assert torch.equal(layer.Q(s, s, s, reduce="q0.5"), torch.full((3,), -3.0))  # member 0: 0 (cdf 0.5), member 1: 3

@@ -6,6 +6,7 @@ from tensordict import TensorDict
 
 from envs import keys
 from envs.point_maze import PointMazeEnv
+from hac.layer import HACLayer
 from hac.loss import LossConfig, bellman_target, critic_loss
 from hac.networks import BoundedCritic
 from tests.helpers import make_agent
@@ -149,3 +150,43 @@ def test_td3_smooths_the_target_action_within_a_subgoal_layers_reach(conf_dir):
                 assert bool(((seen[0] >= lo - 1e-5) & (seen[0] <= hi + 1e-5)).all())
                 if push and draw > 0:
                     torch.testing.assert_close(seen[0], hi)  # at the edge, pushed further: clamped to the range
+
+
+def _rows_per_member(layer):
+    """Wrap the critic ensemble's forward to record the rows each call scores, by member (None: all at once)."""
+    net, calls = layer.critic.net, []
+    forward = net.forward
+
+    def counted(x, detach=False, member=None):
+        calls.append((member, x.reshape(-1, x.shape[-1]).shape[0]))
+        return forward(x, detach, member)
+
+    net.forward = counted
+    return calls
+
+
+@pytest.mark.parametrize("critic, reduce", [("sigmoid", "min"), ("distributional", "q0.9")])
+def test_a_capped_pessimistic_q_is_exact_below_the_cap_and_asks_the_other_critics_only_there(critic, reduce):
+    """``cap`` (the PRM's edges): rows whose first critic already reads a distance at or past the cap skip the
+    rest of the ensemble; below the cap the value is the full ensemble's, and past it still at or past the cap."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    objective = "q" if critic == "distributional" else "logit"
+    torch.manual_seed(0)
+    sp = env.spaces
+    layer = HACLayer(0, sp.state, sp.goal, sp.action, 8, LossConfig(critic=critic, actor_objective=objective), n_critics=3)
+    for w in layer.critic.net.weights:  # spread the untrained critics' values over (-H, 0)
+        w.data.mul_(3.0)
+    s, g, a = torch.rand(2000, 2) * 10, torch.rand(2000, 2) * 10, torch.rand(2000, 2) * 2 - 1
+    with torch.no_grad():
+        full = -layer.Q(s, g, a, reduce=reduce)
+        cap = float(full.median()) if critic == "sigmoid" else 0.5  # (the quantile's distances are whole actions: most 0)
+        calls = _rows_per_member(layer)
+        capped = -layer.Q(s, g, a, reduce=reduce, cap=cap)
+    below = full < cap
+    assert 0.3 < float(below.float().mean()) < 0.85
+    assert torch.allclose(capped[below], full[below], atol=1e-5)
+    assert bool((capped[~below] >= cap - 1e-5).all()) and bool((capped[~below] <= full[~below] + 1e-5).all())
+    assert calls[0] == (0, 2000) and [m for m, _ in calls] == [0, 1, 2]
+    assert calls[1][1] < 2000 and calls[2][1] <= calls[1][1] and calls[2][1] >= int(below.sum())
+    with torch.no_grad():  # the mean is not pessimistic: a cap changes nothing there
+        assert torch.equal(layer.Q(s, g, a, reduce="mean", cap=cap), layer.Q(s, g, a, reduce="mean"))

@@ -22,7 +22,7 @@ from hac.oracle import OracleAgent
 from planners.base import Budget, BudgetClock, PlanningContext, Status
 from planners.distance import actions_within
 from planners.prm import BufferPRM
-from tests.helpers import plane_agent
+from tests.helpers import make_agent, plane_agent
 from tests.mazes import HELD_OUT
 
 NODES = torch.tensor([[2.5, 0.5], [2.5, 2.5], [2.5, 4.5], [2.5, 6.5], [2.5, 8.5]])
@@ -427,3 +427,39 @@ def test_layer_auto_takes_the_lowest_layer_whose_roadmap_holds_together():
             auto.clear()
             auto.prepare(torch.Generator().manual_seed(0))
             assert auto.layer == 0 and auto._roadmap["connected"] < auto.connected
+
+
+@pytest.mark.parametrize("prune_by_reach", [False, True])
+def test_an_ensemble_s_roadmap_asks_its_second_critic_only_where_the_first_leaves_an_edge_and_is_unchanged(prune_by_reach):
+    """The PRM keeps only distances below ``max_dist`` (``cap``): with two critics (pessimistic ``min``) the
+    second scores only the pairs the first puts below it, and the edges and their costs are those of the
+    full ensemble's pass, thresholded."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    torch.manual_seed(0)
+    agent = make_agent(1, 10, env, n_critics=2)
+    for w in agent.layers[0].critic.net.weights:  # spread the untrained critics' distances over (0, H): each puts
+        w.data[0].mul_(5.0)                       # about half the pairs below max_dist
+        w.data[1].mul_(3.0)
+    states = env.spaces.f_goal_to_state(env.sample_free(150, torch.Generator().manual_seed(1)))
+    agent.layers[0].buffer.extend(TensorDict({keys.T_STATE: states}, batch_size=[len(states)]))
+    prm = BufferPRM(n_nodes=150, max_dist=4.0, prune_by_reach=prune_by_reach).setup(PlanningContext(agent, goal_valid=env.is_free))
+    net, rows = agent.layers[0].critic.net, []
+    forward = net.forward
+    net.forward = lambda x, detach=False, member=None: rows.append((member, x.shape[0])) or forward(x, detach, member)
+    prm.prepare(torch.Generator().manual_seed(0))
+    net.forward = forward
+    rm = prm._roadmap
+    with torch.no_grad():
+        steps = prm.dist.pairwise(0, rm["states"], prm._targets(rm["nodes"])) + 1.0  # the full ensemble's, every pair
+    if prune_by_reach:
+        steps = torch.where(prm.dist.within(0, rm["states"].unsqueeze(1), rm["nodes"].unsqueeze(0), prm._bound), steps, torch.inf)
+    want = (steps < 4.0) & ~torch.eye(150, dtype=torch.bool)
+    assert 0.1 < float(want.float().mean()) < 0.9
+    got = torch.zeros(150, 150, dtype=torch.bool)
+    got[rm["edges"][:, 0], rm["edges"][:, 1]] = True
+    assert torch.equal(got, want)
+    W = torch.as_tensor(rm["graph"].toarray())
+    assert torch.allclose(W[want].float(), steps[want], atol=1e-5)
+    first = sum(n for m, n in rows if m == 0)
+    second = sum(n for m, n in rows if m == 1)
+    assert {m for m, _ in rows} == {0, 1} and int(want.sum()) <= second < 0.95 * first
