@@ -181,3 +181,21 @@ def test_the_sweep_table_holds_each_setting_s_figures_and_the_figure_fits_the_ax
     monkeypatch.setattr(sys, "argv", ["sweep", str(tmp_path / "out"), "--tracking-uri", uri])
     sweep.main()
     assert (tmp_path / "out" / "sweep_table.md").read_text() == md
+
+
+@pytest.mark.parametrize("recipe", sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml")))
+def test_every_experiment_recipe_composes_and_each_swept_planner_composes_with_it(recipe):
+    """Each ``conf/experiment`` recipe composes with the entry point its name says (``train_*`` / ``four_rooms_*``:
+    train.py, ``eval_*``: evaluate.py), and every planner its sweep names composes on top of it."""
+    config = "evaluate" if recipe.startswith("eval_") else "train"
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        c = compose(config, overrides=[f"+experiment={recipe}"], return_hydra_config=True)
+        params = dict(c.hydra.sweeper.params or {})
+        for name in str(params["planner"]).split(",") if "planner" in params else []:
+            p = compose(config, overrides=[f"+experiment={recipe}", f"planner={name}"]).planner
+            assert p.get("label", p.name) == name, (recipe, name)
+    if recipe == "four_rooms_55":
+        assert (c.env.resize_factor, c.agent.H, c.train.num_envs) == (5, 7, 8)
+    if recipe == "eval_ant_comparison":
+        assert params["planner"] == "vanilla,rrt_paper,rrt_top,prm,prm_top"
+        assert (c.execute.replan, c.budget.max_time, c.episodes, c.pairs, c.pair_seed) == (True, 0.1, 100, "cross_room", 777)
