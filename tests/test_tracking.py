@@ -1,3 +1,5 @@
+from pathlib import Path
+
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
@@ -31,3 +33,24 @@ def test_mlflow_run_has_params_metrics_and_checkpoints_and_resumes(conf_dir, tmp
     assert res2.run_id == res.run_id and res2.env_steps > res.env_steps
     hist = client.get_metric_history(res.run_id, "test/success")
     assert max(m.step for m in hist) == res2.env_steps or max(m.step for m in hist) > res.env_steps
+
+
+def test_with_no_uri_the_store_is_the_project_root_s_mlflow_db_wherever_the_run_starts(tmp_path, monkeypatch):
+    """``logger.tracking_uri: null``: ``sqlite:///<project root>/mlflow.db``, an absolute path, so a run started
+    from another folder (Hydra jobs, scripts in ``bench/``) logs to the same store the README's ``mlflow ui`` shows."""
+    import analysis.tracking as tracking
+    from analysis.tracking import MlflowTracker, default_tracking_uri
+
+    root = Path(__file__).resolve().parents[1]
+    assert default_tracking_uri() == f"sqlite:///{root / 'mlflow.db'}" and Path(default_tracking_uri()[10:]).is_absolute()
+    monkeypatch.setattr(tracking, "PROJECT_ROOT", tmp_path / "project")  # (not the real store)
+    (tmp_path / "project").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    tracker = MlflowTracker("four_rooms", params={"seed": 0})
+    tracker.close()
+    assert tracker.uri == f"sqlite:///{tmp_path / 'project' / 'mlflow.db'}"
+    assert (tmp_path / "project" / "mlflow.db").is_file() and not list((tmp_path / "elsewhere").iterdir())
+    client = MlflowClient(tracker.uri)
+    runs = client.search_runs([client.get_experiment_by_name("four_rooms").experiment_id])
+    assert [r.info.run_id for r in runs] == [tracker.run_id] and runs[0].info.status == "FINISHED"
