@@ -211,6 +211,31 @@ def test_a_stuck_episode_with_no_replan_left_is_handed_to_the_whole_hierarchy(mo
             assert not bool(ex.handed_over[0]) and ex.outcome == ["stuck"] and not whole_starts
 
 
+def test_with_the_top_layer_executing_fallback_has_nothing_to_hand_to(monkeypatch):
+    """A plan walked by the top layer is already the whole hierarchy's: ``fallback`` leaves a stuck episode
+    stuck (not handed over, no restart), as without it."""
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = plane_agent(2, 5, env)
+
+    class AcrossTop(PLANNERS["vanilla"]):
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            plan.waypoints = torch.cat([torch.tensor([[1.5, 8.5]]), plan.waypoints])  # behind the wall
+            plan.layer = agent.k - 1
+            return plan
+
+    whole_starts = _count_whole_hierarchy_starts(monkeypatch)
+    s, g = torch.tensor([[1.5, 3.5]]), torch.tensor([[3.5, 1.5]])
+    tenv = with_policy_state(env, HierarchicalPolicy(agent))
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    for fallback in (True, False):
+        whole_starts.clear()
+        ex = execute(AcrossTop().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
+                     max_steps=80, waypoint_steps=1000, replan=False, stuck_window=8, stuck_radius=0.3, fallback=fallback)
+        assert not bool(ex.handed_over[0]) and ex.outcome == ["stuck"], fallback
+        assert whole_starts[0] == 1 and sum(whole_starts) == 1  # the plan's own start: the executing policy is the whole one
+
+
 def test_waypoints_restart_the_hierarchy_only_when_told(monkeypatch):
     """``reset_on_waypoint=True`` restarts the executing layers at every new waypoint; False only at
     the episode's start (and re-plans). Both walk the oracle through two waypoints to the goal."""
