@@ -104,6 +104,32 @@ def test_the_next_run_marks_a_run_left_running_by_a_dead_process_killed(tmp_path
         t.close()
 
 
+def test_a_run_of_another_host_is_left_running_and_a_reused_pid_does_not_keep_a_dead_run_open(tmp_path):
+    """Only this host's processes can be checked (``hac.host``): another host's RUNNING run is left alone
+    though its pid runs nothing here. A pid now held by another process (its start time differs,
+    ``hac.pid_start``) does not keep a dead run open."""
+    import os
+
+    from analysis.tracking import HOST_TAG, PID_TAG, START_TAG, MlflowTracker
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    other_host = MlflowTracker("exp", {}, tracking_uri=uri, tags={})
+    other_host.client.set_tag(other_host.run_id, PID_TAG, str(dead.pid))
+    other_host.client.set_tag(other_host.run_id, HOST_TAG, "another-machine")
+    reused = MlflowTracker("exp", {}, tracking_uri=uri, tags={})
+    reused.client.set_tag(reused.run_id, PID_TAG, str(os.getpid()))  # a live pid, but not the process that owned it
+    reused.client.set_tag(reused.run_id, START_TAG, "1")
+    nxt = MlflowTracker("exp", {}, tracking_uri=uri)
+    assert nxt.closed_dead == [reused.run_id]
+    client = MlflowClient(uri)
+    assert client.get_run(other_host.run_id).info.status == "RUNNING"
+    assert client.get_run(reused.run_id).info.status == "KILLED"
+    for t in (nxt, other_host):
+        t.close()
+
+
 @pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_sigterm_ends_with_one_line_and_exit_code_143(tmp_path, signum, code):
     """SIGTERM (a scheduler, ``kill``) and SIGINT (Ctrl-C) alike: one line, ``last.pt`` written and the
