@@ -66,6 +66,22 @@ def test_td3_uses_the_minimum_over_the_ensemble():
     assert torch.allclose(y, (-1 + 0.98 * q2).clamp(-5, 0), atol=1e-6)
 
 
+def test_ddpg_s_target_is_the_mean_over_the_ensemble():
+    """The default (DDPG with 2 critics, ``conf/agent/hac.yaml``): the Bellman target takes the target critics'
+    mean, not TD3's minimum (the planners read the minimum)."""
+    torch.manual_seed(0)
+    agent = make_agent(k=1, H=5, n_critics=2)
+    layer = agent.layers[0]
+    for w in layer.critic.net.weights:  # two members that disagree
+        w.data.mul_(3.0)
+    s, batch = _batch(8, done=False)
+    _, _, y = critic_loss(layer.critic, layer.critic, layer.actor, batch, LossConfig(), 5, noise=None)
+    q2 = layer.critic(s, s, layer.actor(s, s))
+    assert float((q2[0] - q2[1]).abs().max()) > 0.1
+    assert torch.allclose(y, (-1 + 0.98 * q2.mean(0)).clamp(-5, 0), atol=1e-6)
+    assert not torch.allclose(y, (-1 + 0.98 * q2.min(0).values).clamp(-5, 0), atol=1e-3)
+
+
 def test_relative_inputs_feed_the_goal_offset_per_layer_reach(conf_dir):
     from hydra import compose, initialize_config_dir
 
