@@ -14,13 +14,13 @@ from hac.loss import LossConfig, noise_shapes
 from hac.stacked import StackedUpdate, can_stack
 
 
-def _agent(objective="logit", n_critics=1, tau=0.005, relative=True, algo="ddpg", critic="sigmoid"):
+def _agent(objective="logit", n_critics=1, tau=0.005, relative=True, algo="ddpg", critic="sigmoid", policy_delay=1):
     sp = PointMazeEnv(num_envs=1, seed=0).spaces
     k, H = 3, 5
     cfg = LossConfig(actor_reg=0.05, actor_objective=objective, algo=algo, critic=critic)
     torch.manual_seed(0)
     layers = [HACLayer(i, sp.state, sp.goal if i == k - 1 else sp.subgoal, sp.action if i == 0 else sp.subgoal, H, cfg,
-                       n_critics=n_critics, target_tau=tau, batch_size=32, buffer_size=1000,
+                       n_critics=n_critics, target_tau=tau, batch_size=32, buffer_size=1000, policy_delay=policy_delay,
                        reach=sp.subgoal_reach(H**i) if i and relative else None, f_state_to_action=sp.f_state_to_subgoal)
               for i in range(k)]
     return HACAgent(layers, sp, H)
@@ -70,6 +70,33 @@ def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, rela
     for la in b.layers:  # Polyak averaging left the targets plain constants (no autograd history)
         for t in (p for _, target in la.target_pairs() for p in target.parameters()):
             assert not t.requires_grad and t.grad_fn is None
+
+
+@pytest.mark.parametrize("stacked", [False, True])
+def test_a_delayed_actor_and_its_targets_move_only_every_policy_delay_critic_steps(stacked):
+    """``agent.policy_delay=2`` (TD3's delayed actor): the first update trains the critics alone (the actor and the
+    target networks bit for bit as they were, no actor loss); the second trains the actor and Polyak-averages the
+    targets too. Per layer and stacked alike."""
+    agent = _agent(n_critics=2, algo="td3", policy_delay=2)
+    up = StackedUpdate(list(agent.layers)) if stacked else None
+
+    def snap(la):
+        return {name: [p.detach().clone() for p in getattr(la, name).parameters()]
+                for name in ("actor", "critic", "target_actor", "target_critic")}
+
+    def moved(before, la, name):
+        return any(not torch.equal(p, q) for p, q in zip(before[name], getattr(la, name).parameters()))
+
+    for step, actor_step in ((1, False), (2, True)):
+        before = [snap(la) for la in agent.layers]
+        batches = _batches(3, seed=step)
+        stats = up.step(batches) if stacked else [la.update(b) for la, b in zip(agent.layers, batches)]
+        names = set(stats) if stacked else set(stats[0])
+        assert ("actor_loss" in names) == actor_step
+        for la, b in zip(agent.layers, before):
+            assert moved(b, la, "critic")
+            assert moved(b, la, "actor") == actor_step
+            assert moved(b, la, "target_actor") == actor_step and moved(b, la, "target_critic") == actor_step
 
 
 def test_layers_of_different_shapes_do_not_stack():
