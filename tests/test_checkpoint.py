@@ -134,3 +134,26 @@ def test_a_saved_buffer_larger_than_buffer_size_gets_a_clear_error():
     dst = HACLayer(0, sp.state, sp.goal, sp.action, 5, LossConfig(), buffer_size=20)
     with pytest.raises(ValueError, match="holds 50 transitions, more than its buffer_size 20: resume with agent.buffer_size >= 50"):
         dst.load_buffer_state(src.buffer_state())
+
+
+def test_stop_success_ends_the_run_at_the_first_test_that_reaches_it(conf_dir, tmp_path, monkeypatch):
+    """``train.stop_success``: the run stops at the first test run whose success reaches it (its ``last.pt`` at that
+    point), long before ``total_steps``; without it the same run goes on to ``total_steps``."""
+    import hac.training
+
+    real = hac.training.run_test_episodes
+    calls = []
+
+    def second_test_succeeds(*a, **kw):
+        res = real(*a, **kw)
+        calls.append(1)
+        return res._replace(success_rate=1.0 if len(calls) >= 2 else 0.0)
+
+    monkeypatch.setattr(hac.training, "run_test_episodes", second_test_succeeds)
+    res = train_from_config(_cfg(conf_dir, ["train.total_steps=4000", "train.stop_success=0.9"]), tmp_path / "stop")
+    assert len(calls) == 2 and [p.success for p in res.curve] == [0.0, 1.0]
+    assert res.curve[-1].env_steps <= res.env_steps < res.curve[-1].env_steps + 4 * 200 < 4000  # (a batch at most after it)
+    assert load_checkpoint(res.last_checkpoint)["counters"]["env_steps"] == res.env_steps
+    calls.clear()
+    full = train_from_config(_cfg(conf_dir, ["train.total_steps=4000"]), tmp_path / "full")
+    assert full.env_steps >= 4000 and len(calls) > 2
