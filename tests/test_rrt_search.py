@@ -317,6 +317,15 @@ def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():
     assert "replan" not in OmegaConf.to_container(paper) or make_planner(paper) is not None  # not a planner argument
 
 
+@pytest.mark.parametrize("name, replans", [("rrt_top", True), ("rrt_l1", True), ("rrt_coarse", True), ("rrt_connect", True),
+                                            ("prm", False), ("prm_l1", False), ("prm_top", False)])
+def test_each_planner_config_s_own_replan_default(name, replans):
+    """``execute.replan: null`` follows the planner config (``conf/evaluate.yaml``): on for ``rrt`` and every config
+    built on it but the paper's, off for the PRMs (closed loop already); an explicit value always wins."""
+    assert replan_setting(_planner_cfg(name)) is replans
+    assert replan_setting(_planner_cfg(name, f"execute.replan={str(not replans).lower()}")) is (not replans)
+
+
 @pytest.mark.parametrize("name", ["rrt", "rrt_connect"])
 def test_batched_solves_in_lockstep_give_each_query_the_plan_of_its_own_solve(name):
     """``solve_many``: B searches in lockstep, their asks of one layer answered in one pass. Each plan
