@@ -157,3 +157,29 @@ def test_stop_success_ends_the_run_at_the_first_test_that_reaches_it(conf_dir, t
     calls.clear()
     full = train_from_config(_cfg(conf_dir, ["train.total_steps=4000"]), tmp_path / "full")
     assert full.env_steps >= 4000 and len(calls) > 2
+
+
+@pytest.mark.parametrize("save_buffers", [False, True])
+def test_a_resume_starts_with_empty_buffers_unless_they_were_saved(conf_dir, tmp_path, monkeypatch, save_buffers):
+    """``train.save_buffers`` (default false): a checkpoint without it holds no replay buffers and the resumed run's
+    buffers start empty (it learns on from the weights); with it they come back as they were."""
+    import hac.training
+
+    flag = [f"train.save_buffers={str(save_buffers).lower()}"]
+    first = train_from_config(_cfg(conf_dir, flag), tmp_path / "a")
+    state = load_checkpoint(first.last_checkpoint)
+    assert ("buffers" in state) is save_buffers
+    trainer_cls = hac.training.Trainer
+    load, after_load = trainer_cls.load_state, []
+
+    def recording(self, st):
+        load(self, st)
+        after_load.append([len(la.buffer) for la in self.agent.layers])
+
+    monkeypatch.setattr(trainer_cls, "load_state", recording)
+    train_from_config(_cfg(conf_dir, [*flag, f"train.resume={first.last_checkpoint}", "train.total_steps=1500"]), tmp_path / "b")
+    saved = [b["_storage"]["_len"] for b in state.get("buffers", [])]
+    if save_buffers:
+        assert after_load[0] == saved and min(saved) > 0
+    else:
+        assert after_load == [[0, 0]]
