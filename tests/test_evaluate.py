@@ -85,6 +85,26 @@ def test_mlflow_run_per_planner(conf_dir, tmp_path):
     assert [a.path for a in client.list_artifacts(run.info.run_id)] == ["evaluation.json"]
 
 
+def test_out_writes_the_report_there_and_label_names_the_run_the_report_and_the_table_row(conf_dir, tmp_path):
+    """``out=<path>``: the JSON report goes there instead of ``<run dir>/evaluation.json``; ``label=<name>``: the name
+    the report, the MLflow run and the comparison table show (else the planner config's label)."""
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'm.db'}"
+    out = tmp_path / "reports" / "mine.json"
+    cfg = _cfg(conf_dir, "agent=oracle", "planner=vanilla", f"out={out}", "label=mine", "logger=mlflow",
+               f"logger.tracking_uri={uri}")
+    report = evaluate_from_config(cfg, tmp_path / "run")
+    assert out.is_file() and not (tmp_path / "run" / "evaluation.json").exists()
+    assert json.loads(out.read_text())["label"] == report["label"] == "mine"
+    client = MlflowClient(uri)
+    (run,) = client.search_runs([client.get_experiment_by_name("evaluate_four_rooms").experiment_id])
+    assert run.info.run_name == "mine"
+    assert "| mine |" in table([report])
+    plain = evaluate_from_config(_cfg(conf_dir, "agent=oracle", "planner=vanilla"), tmp_path / "plain")
+    assert plain["label"] == "vanilla" and (tmp_path / "plain" / "evaluation.json").is_file()
+
+
 def test_trained_checkpoint_evaluates(conf_dir, tmp_path):
     with initialize_config_dir(conf_dir, version_base="1.3"):
         tcfg = compose("train", overrides=["debug=ci", "env=two_rooms", "layers=2", "train.save_buffers=true"])
