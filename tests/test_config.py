@@ -28,6 +28,38 @@ def test_original_hac_settings_compose(conf_dir):
     assert cfg.agent.target_tau is None and cfg.agent.actor_objective == "q" and cfg.agent.batch_size == 1024
 
 
+def test_relative_subgoals_keep_each_layer_within_its_reach_and_the_original_settings_do_not(conf_dir):
+    """``agent.relative_subgoals: true`` (ours): layer i > 0 proposes ``f_{S->V}(s) +- subgoal_reach(H^i)``, clipped to
+    the box, however hard its actor pushes; ``agent=hac_original``: absolute subgoals anywhere in the box and no
+    target networks (``target_tau: null``)."""
+    import torch
+
+    for overrides, relative in (([], True), (["agent=hac_original"], False)):
+        cfg = _compose(conf_dir, ["layers=3", *overrides])
+        sp = make_env(cfg, 1, 0).spaces
+        agent = make_agent(cfg, sp, 0)
+        s = sp.f_goal_to_state(torch.tensor([[2.5, 2.5], [8.5, 5.5]]))
+        g = torch.tensor([[9.5, 9.5], [1.5, 1.5]])
+        for i in (1, 2):
+            actor = agent.layers[i].actor
+            with torch.no_grad():
+                actor.net.biases[-1].fill_(30.0)  # saturate the actor toward the box's high corner
+            v = agent.pi(i, s, g)
+            lo, hi = actor.bounds(s)
+            if relative:
+                reach = sp.subgoal_reach(agent.H**i)
+                assert torch.allclose(actor.reach, reach)
+                box_lo, box_hi = sp.subgoal.low, sp.subgoal.high
+                base = sp.f_state_to_subgoal(s)
+                assert torch.allclose(hi, torch.minimum(base + reach, box_hi)) and torch.allclose(lo, torch.maximum(base - reach, box_lo))
+                assert torch.allclose(v, hi, atol=1e-4)  # pushed as far as the reach lets it, no farther
+                if i == 1:  # 5 cells: short of the box's corner from (2.5, 2.5)
+                    assert bool((v[0, :2] < box_hi[:2] - 0.5).all())
+            else:
+                assert actor.reach is None and torch.allclose(v, sp.subgoal.high.expand_as(v), atol=1e-4)
+        assert all(hasattr(la, "target_critic") for la in agent.layers) == relative
+
+
 def test_td3_agent_composes(conf_dir):
     cfg = _compose(conf_dir, ["agent=td3"])
     validate(cfg)
