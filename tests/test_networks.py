@@ -206,3 +206,32 @@ def test_a_capped_pessimistic_q_is_exact_below_the_cap_and_asks_the_other_critic
     assert calls[1][1] < 2000 and calls[2][1] <= calls[1][1] and calls[2][1] >= int(below.sum())
     with torch.no_grad():  # the mean is not pessimistic: a cap changes nothing there
         assert torch.equal(layer.Q(s, g, a, reduce="mean", cap=cap), layer.Q(s, g, a, reduce="mean"))
+
+
+def test_fourier_features_add_sin_and_cos_of_the_normalised_inputs_to_both_networks():
+    """``agent.fourier_freqs: [1, 2]``: each network's input is ``x``, then ``sin(pi f x)`` and ``cos(pi f x)`` for
+    each frequency, ``x`` the normalised inputs; a layer with them builds and trains."""
+    from hac.networks import Features, _inputs
+
+    sp = PointMazeEnv(num_envs=1, seed=0).spaces
+    feats = Features(3, (1.0, 2.0))
+    x = torch.tensor([[0.25, -0.5, 1.0]])
+    z = torch.pi * torch.tensor([0.25, 0.5, -0.5, -1.0, 1.0, 2.0])  # each input times 1 and 2, in that order
+    assert feats.out_dim == 15
+    assert torch.allclose(feats(x), torch.cat([x, torch.sin(z)[None], torch.cos(z)[None]], -1), atol=1e-6)
+    layer = HACLayer(0, sp.state, sp.goal, sp.action, 5, LossConfig(), fourier_freqs=(1.0, 2.0), batch_size=16)
+    s = torch.tensor([[2.5, 8.0]])
+    x = torch.cat([*_inputs(layer.actor, s, s)], -1)
+    assert layer.actor.features.out_dim == 4 * 5 and torch.allclose(layer.actor.features(x)[:, 4:12:2], torch.sin(torch.pi * x), atol=1e-6)
+    _, batch = _batch(32, done=True)
+    layer.add(batch)
+    assert torch.isfinite(layer.update()["critic_loss"])
+
+
+def test_sac_s_temperature_steps_at_lr_alpha_or_else_at_the_actor_s_rate():
+    sp = PointMazeEnv(num_envs=1, seed=0).spaces
+    cfg = LossConfig(algo="sac", actor_objective="q")
+    for lr_alpha, want in ((None, 0.01), (0.002, 0.002)):
+        layer = HACLayer(0, sp.state, sp.goal, sp.action, 5, cfg, n_critics=2, lr_actor=0.01, lr_alpha=lr_alpha)
+        (group,) = [g for g in layer.optimizer.param_groups if any(p is layer.log_alpha for p in g["params"])]
+        assert group["lr"] == want
