@@ -167,3 +167,25 @@ def test_a_point_maze_training_takes_the_stacked_path_unless_told_not_to(stacked
                                           f"train.stacked_updates={str(stacked).lower()}"])
     train_from_config(cfg, tmp_path)
     assert (calls["stacked"] > 0, calls["layer"] > 0) == (stacked, not stacked), calls
+
+
+def test_sample_batches_draws_n_uniform_batches_from_the_buffer_in_one_go():
+    """``HACLayer.sample_batches(n)``: ``(n, batch_size)`` stored transitions, uniform with replacement over the
+    buffer's rows (every row drawn about equally often), reproducible from the layer's generator."""
+    def layer(seed):
+        sp = PointMazeEnv(num_envs=1, seed=0).spaces
+        la = HACLayer(0, sp.state, sp.goal, sp.action, 5, LossConfig(), batch_size=8, buffer_size=100,
+                      generator=torch.Generator().manual_seed(seed))
+        rows = torch.arange(50, dtype=torch.float32)
+        la.add(TensorDict({keys.T_STATE: torch.zeros(50, 2), keys.T_GOAL: torch.zeros(50, 2), keys.T_ACTION: torch.zeros(50, 2),
+                           keys.T_REWARD: rows, keys.T_NEXT_STATE: torch.zeros(50, 2), keys.T_DONE: torch.zeros(50, dtype=torch.bool)},
+                          batch_size=[50]))
+        return la
+
+    b = layer(3).sample_batches(4)
+    assert b.batch_size == torch.Size([4, 8]) and set(b.keys()) >= {keys.T_STATE, keys.T_REWARD}
+    assert bool(((b[keys.T_REWARD] >= 0) & (b[keys.T_REWARD] < 50) & (b[keys.T_REWARD] == b[keys.T_REWARD].round())).all())
+    assert torch.equal(layer(3).sample_batches(4)[keys.T_REWARD], b[keys.T_REWARD])
+    assert not torch.equal(layer(4).sample_batches(4)[keys.T_REWARD], b[keys.T_REWARD])
+    counts = torch.bincount(layer(5).sample_batches(2000)[keys.T_REWARD].long().reshape(-1), minlength=50).float()
+    assert bool((counts > 0.8 * counts.mean()).all() and (counts < 1.2 * counts.mean()).all())  # 320 a row on average
