@@ -223,6 +223,35 @@ def test_executor_replans_when_a_waypoint_is_missed():
         assert int(ex.steps[0]) > 5  # the first 5 steps went toward the detour
 
 
+@pytest.mark.parametrize("layer, rf, s, detour, g", [(0, 1, (1.5, 1.5), (10.5, 0.5), (2.5, 3.5)),
+                                                   (1, 5, (5.5, 5.5), (50.5, 50.5), (7.5, 9.5))])
+def test_a_waypoint_gets_h_to_the_executing_layer_plus_one_steps_unless_told(layer, rf, s, detour, g):
+    """``execute.waypoint_steps: null`` and no planner wish: a waypoint walked by layer m gets ``H^(m+1)`` primitive
+    steps (a full window of that layer) before the executor gives up on it; the run is then the one told so, and
+    one step more is another run. The detour is out of reach in that window (layer 0: a wall cell; layer 1: the far
+    corner of the 55x55 maze)."""
+    env, agent, ctx = _world(rf)
+    window = agent.H ** (layer + 1)
+
+    class Detour(PLANNERS["vanilla"]):
+        def solve(self, start, goal, *, budget, rng):
+            plan = super().solve(start, goal, budget=budget, rng=rng)
+            plan.waypoints = torch.cat([torch.tensor([detour]), plan.waypoints])
+            plan.layer = layer
+            return plan
+
+    tenv = with_policy_state(PointMazeEnv(resize_factor=rf, num_envs=1, seed=0), HierarchicalPolicy(agent))
+    runs = {}
+    for steps in (None, window, window + 1):
+        planner = Detour().setup(ctx)
+        planner.waypoint_steps = None
+        ex = execute(planner, agent, tenv, torch.tensor([s]), torch.tensor([g]), budget=BUDGET, rng=torch.Generator(),
+                     max_steps=4 * window, waypoint_steps=steps, replan=False)
+        runs[steps] = (int(ex.steps[0]), round(float(ex.path_length[0]), 4), bool(ex.success[0]))
+    assert runs[None] == runs[window] != runs[window + 1], runs
+    assert runs[None][0] > window  # the window went toward the detour first
+
+
 def test_the_learned_distance_gives_the_same_answers_in_any_chunking(conf_dir):
     """Passes of at most ``chunk`` rows (4096 on a CPU: the activations stay in cache) give the
     distances, pairwise tables and actions of one pass over all rows, for a real (untrained) agent."""
