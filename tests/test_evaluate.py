@@ -105,6 +105,18 @@ def test_out_writes_the_report_there_and_label_names_the_run_the_report_and_the_
     assert plain["label"] == "vanilla" and (tmp_path / "plain" / "evaluation.json").is_file()
 
 
+def test_an_evaluation_with_an_iteration_budget_is_the_same_in_any_run_and_the_seed_changes_it(conf_dir, tmp_path):
+    """``budget.max_time=null budget.max_iterations=N``: no wall clock decides anything, so the same config gives
+    the same plans, walks and outcomes in any sitting (all but the times); another ``seed`` draws other trees."""
+    keep = ("start", "goal", "success", "steps", "path_length", "plan_length", "q_evals", "status", "outcome", "replans",
+            "walked", "waypoints")
+    over = ["agent=oracle", "planner=rrt", "episodes=4", "budget.max_time=null", "budget.max_iterations=300"]
+    a, b = (evaluate_from_config(_cfg(conf_dir, *over), tmp_path / name)["episodes"] for name in ("a", "b"))
+    assert {k: a[k] for k in keep} == {k: b[k] for k in keep}
+    c = evaluate_from_config(_cfg(conf_dir, *over, "seed=1"), tmp_path / "c")["episodes"]
+    assert c["start"] == a["start"] and c["waypoints"] != a["waypoints"]
+
+
 def test_trained_checkpoint_evaluates(conf_dir, tmp_path):
     with initialize_config_dir(conf_dir, version_base="1.3"):
         tcfg = compose("train", overrides=["debug=ci", "env=two_rooms", "layers=2", "train.save_buffers=true"])
