@@ -158,6 +158,20 @@ def test_viz_none_writes_no_recording(conf_dir, tmp_path):
     assert not (Path(tmp_path) / "run" / "recording.rrd").exists()
 
 
+def test_viz_episodes_caps_how_many_evaluation_episodes_are_recorded(conf_dir, tmp_path):
+    """``viz.episodes=1``: of 2 evaluated episodes only the first one's tree, plan and path are in the recording."""
+    from analysis.evaluate_run import evaluate_from_config
+
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("evaluate", overrides=["agent=oracle", "planner=rrt", "episodes=2", "viz=rerun", "viz.episodes=1",
+                                             "progress=false", "budget.max_time=null", "budget.max_iterations=500", "logger=none"])
+    report = evaluate_from_config(cfg, tmp_path / "ev")
+    assert len(report["episodes"]["start"]) == 2
+    chunks = _chunks(tmp_path / "ev" / "recording.rrd")
+    assert {"/episodes/0/tree/edges", "/episodes/0/plan", "/episodes/0/path"} <= set(chunks)
+    assert not any(str(c).startswith("/episodes/1/") for c in chunks)
+
+
 def test_evaluation_with_viz_rerun_records_every_episode(conf_dir, tmp_path):
     from mlflow.tracking import MlflowClient
 
