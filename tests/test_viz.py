@@ -151,6 +151,18 @@ def test_training_with_viz_rerun_streams_qmaps_and_logs_artifacts(conf_dir, tmp_
     assert len(client.get_metric_history(res.run_id, "qmap/rank_corr_layer_1")) == n_evals
 
 
+def test_viz_every_maps_the_q_functions_at_every_nth_test_run(conf_dir, tmp_path):
+    """``viz.every=2``: the Q-maps at the 1st, 3rd, ... test run; the test success at every one."""
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["debug=ci", "viz=rerun", "viz.every=2", "viz.test_episodes=0"])
+    res = train_from_config(cfg, tmp_path / "run")
+    chunks = _chunks(tmp_path / "run" / "recording.rrd")
+    n_evals = len(res.curve)
+    assert n_evals >= 3
+    assert sum(b.num_rows for b in chunks["/maze/qmap/layer_0"]) == (n_evals + 1) // 2
+    assert sum(b.num_rows for b in chunks["/metrics/test/success"]) == n_evals
+
+
 def test_viz_none_writes_no_recording(conf_dir, tmp_path):
     with initialize_config_dir(conf_dir, version_base="1.3"):
         cfg = compose("train", overrides=["debug=ci", "train.total_steps=1000"])
