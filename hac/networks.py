@@ -95,9 +95,9 @@ class EnsembleMLP(nn.Module):
             h = torch.addmm(b[pick], h, w[pick]) if single else torch.baddbmm(b, h, w)
             if k < last:
                 h = torch.relu(h)
-        if L is None:
-            return h.reshape(1 if member is not None else n, *batch, h.shape[-1])
-        return h.reshape(L, n, *batch, h.shape[-1])
+        if member is not None:
+            n = 1
+        return h.reshape(n, *batch, h.shape[-1]) if L is None else h.reshape(L, n, *batch, h.shape[-1])
 
 
 def _inputs(m: nn.Module, s: torch.Tensor, g: torch.Tensor) -> list[torch.Tensor]:
