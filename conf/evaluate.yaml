@@ -24,7 +24,7 @@ budget:
   max_time: 2.0       # seconds per solve
   max_iterations: null
 execute:
-  max_steps: null     # episode limit; null: H ** layers
+  max_steps: null     # episode limit; null: the env's own (a checkpoint's run: its env.max_steps, 700 on the ant; the point maze: H ** layers)
   waypoint_steps: null  # primitive steps per waypoint; null: H ** (layer + 1)
   replan: null        # re-plan from the current state when a waypoint is missed or the agent is stuck; null: the
                       # planner config's own default (its `replan` key: true for planner=rrt and the configs built on it,

@@ -62,6 +62,14 @@ class HACAgent(nn.Module):
     def pi(self, i: int, s: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         return self.layers[i].pi(s, g)
 
+    def check_reduce(self, reduce: str | None) -> None:
+        """A ValueError, before any network pass, when a layer's critic cannot give ``reduce`` (a planner's
+        ``ensemble_reduce``: ``q<level>`` needs a distributional critic; ``HACLayer.reduce_level``). A layer
+        without critics to reduce (the oracle's, a test's scripted one) takes any."""
+        for layer in self.layers:
+            if hasattr(layer, "reduce_level"):
+                layer.reduce_level(reduce)
+
     def Q(self, i: int, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean",
           cap: float | None = None) -> torch.Tensor:
         """Layer i's ``Q``; ``cap``: only distances ``-Q < cap`` need be exact (``HACLayer.Q``)."""

@@ -93,6 +93,21 @@ class HACLayer(nn.Module):
         """``(B, dim S), (B, dim goal) -> (B, dim action)``"""
         return self.actor(s, g)
 
+    def reduce_level(self, reduce: str | None) -> float | None:
+        """The quantile level of a ``"q<level>"`` reduce (None for ``mean``, ``min`` and None); a ValueError for a
+        reduce this layer's critic cannot give (a planner checks its ``ensemble_reduce`` with it when set up)."""
+        if not (isinstance(reduce, str) and reduce.startswith("q")):
+            if reduce not in (None, "mean", "min"):
+                raise ValueError(f"the critic ensemble's reduce must be mean, min or q<level> (e.g. q0.9), got {reduce!r}")
+            return None
+        if not isinstance(self.critic, CategoricalCritic):
+            raise ValueError(f"a quantile distance ({reduce!r}) needs a distributional critic (agent.critic=distributional): "
+                             "with this one pick ensemble_reduce=min or mean")
+        level = float(reduce[1:])
+        if not 0 < level < 1:
+            raise ValueError(f"the quantile level must be in (0, 1), got {reduce!r}")
+        return level
+
     def Q(self, s: torch.Tensor, g: torch.Tensor, a: torch.Tensor, reduce: str | None = "mean",
           cap: float | None = None) -> torch.Tensor:
         """``(B,)`` Q value (ensemble ``mean`` or ``min``; ``None`` keeps ``(n, B)``). A distributional
@@ -103,15 +118,7 @@ class HACLayer(nn.Module):
         exact. The critics are then asked one at a time, each only on the rows whose distance still reads
         below ``cap``; a row at or past it keeps the value it has, still ``>= cap`` (what the PRM needs of a
         pair that is no edge)."""
-        level = None
-        if isinstance(reduce, str) and reduce.startswith("q"):
-            if not isinstance(self.critic, CategoricalCritic):
-                raise ValueError(f"a quantile distance ({reduce!r}) needs a distributional critic (agent.critic=distributional)")
-            level = float(reduce[1:])
-            if not 0 < level < 1:
-                raise ValueError(f"the quantile level must be in (0, 1), got {reduce!r}")
-        elif reduce not in (None, "mean", "min"):
-            raise ValueError(f"the critic ensemble's reduce must be mean, min or q<level> (e.g. q0.9), got {reduce!r}")
+        level = self.reduce_level(reduce)
         if cap is not None and reduce is not None and reduce != "mean" and self.critic.net.n > 1 and s.dim() == 2:
             return self._capped(s, g, a, level, cap)
         if level is not None:

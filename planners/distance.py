@@ -38,6 +38,7 @@ class LearnedDistance:
     """
 
     def __init__(self, agent, reduce: str = "min", chunk: int | None = None):
+        agent.check_reduce(reduce)  # a reduce the critics cannot give is refused here, when the planner is set up
         if chunk is None:
             chunk = CPU_CHUNK if agent.spaces.goal.low.device.type == "cpu" else 65_536
         self.agent, self.reduce, self.chunk = agent, reduce, chunk

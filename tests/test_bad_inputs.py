@@ -84,6 +84,9 @@ TRAIN = [  # overrides, what the message must say
     (["train.resume={foreign}"], "not a checkpoint of this project"),
     (["layers=3", "train.resume={ckpt}"], "a checkpoint of another setup (layers=2 there, 3 here"),
     (["env=ant", "layers=2", "train.resume={ckpt}"], "env.name='four_rooms' there, 'ant' here"),
+    (["layers=2", "agent.hidden=32", "train.resume={ckpt}"], "agent.hidden=64 there, 32 here"),
+    (["layers=2", "agent.n_critics=1", "train.resume={ckpt}"], "agent.n_critics=2 there, 1 here"),
+    (["layers=2", "agent.fourier_freqs=[1,2]", "train.resume={ckpt}"], "agent.fourier_freqs differs"),
     (["logger.backend=mlflow", "logger.tracking_uri=sqlite:///{junk_db}"], "cannot be opened"),
     (["logger.backend=mlflow", "logger.tracking_uri=sqlite:///{dir}/fresh.db", "train.resume=0123456789abcdef"],
      "is neither a checkpoint file nor a run"),
@@ -120,6 +123,9 @@ EVALUATE = [
     (["agent=oracle", "buckets=[10,5]"], "buckets must be >= 2 increasing distance edges"),
     (["checkpoint={ckpt}", "planner=prm", "logger=none"], "planner=prm: layer 0's replay buffer holds 0 transitions"),
     (["checkpoint={ckpt}", "planner=prm", "planner.layer=1", "logger=none"], "train first, with train.save_buffers=true"),
+    (["checkpoint={ckpt}", "planner=rrt", "planner.ensemble_reduce=q0.9", "logger=none"],
+     "planner=rrt: a quantile distance ('q0.9') needs a distributional critic"),
+    (["checkpoint={ckpt}", "planner=rrt_l1", "logger=none"], "train.save_buffers=true"),
 ]
 
 
@@ -156,7 +162,7 @@ def test_evaluation_input(files, overrides, message, tmp_path, capsys):
 
 
 def test_the_catalogue_is_long_enough():
-    assert (len(TRAIN), len(EVALUATE)) == (48, 29)  # the README's count
+    assert (len(TRAIN), len(EVALUATE)) == (51, 31)  # the README's count
 
 
 @pytest.mark.parametrize("script, args, message", [

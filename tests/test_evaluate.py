@@ -175,3 +175,31 @@ def test_checkpoint_by_mlflow_run_id_and_multirun_comparison_callback(conf_dir, 
     assert sorted(r.data.tags.get("planner", r.info.run_name) for r in runs) == ["comparison", "rrt", "vanilla"]
     comp = next(r for r in runs if r.info.run_name == "comparison")
     assert sorted(a.path for a in client.list_artifacts(comp.info.run_id)) == ["comparison.md", "success_by_distance.png"]
+
+
+def test_the_execute_keys_reach_the_executor(conf_dir, tmp_path, monkeypatch):
+    """Each ``execute.*`` value of the config is what the executor runs with (a key read wrong, or its
+    ``.get`` default taken, would pass every executor test, which call ``execute`` directly), and
+    ``execute.max_steps`` caps the episodes."""
+    import analysis.evaluate_run as er
+
+    seen = {}
+
+    def recording(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    real = er.execute
+    monkeypatch.setattr(er, "execute", recording)
+    r = evaluate_from_config(_cfg(conf_dir, "agent=oracle", "planner=vanilla", "episodes=2", "execute.max_steps=3",
+                                  "execute.waypoint_steps=3", "execute.max_replans=1", "execute.stuck_window=4",
+                                  "execute.stuck_radius=0.7", "execute.reset_on_waypoint=false", "execute.fallback=true",
+                                  "execute.handbacks=2", "execute.replan=true"), tmp_path / "x")
+    want = {"max_steps": 3, "waypoint_steps": 3, "max_replans": 1, "stuck_window": 4, "stuck_radius": 0.7,
+            "reset_on_waypoint": False, "fallback": True, "handbacks": 2, "replan": True}
+    assert {k: seen[k] for k in want} == want
+    assert max(r["episodes"]["steps"]) <= 3 and r["summary"]["success_rate"] < 1.0
+    seen.clear()
+    d = evaluate_from_config(_cfg(conf_dir, "agent=oracle", "planner=vanilla", "episodes=2"), tmp_path / "d")
+    assert max(d["episodes"]["steps"]) > 3 and d["summary"]["success_rate"] == 1.0  # the same pairs need more than 3
+    assert seen["max_steps"] == 5 ** 3 and seen["reset_on_waypoint"] is True and seen["fallback"] is False  # the defaults
