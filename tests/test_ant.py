@@ -135,6 +135,24 @@ def test_fail_up_ends_a_tilted_ant_as_failed():
         AntMazeEnv(num_envs=1, fail_height=0.3)
 
 
+def test_fail_height_ends_a_risen_ant_as_failed(conf_dir):
+    """``env.fail_height`` (as Gymnasium's ``healthy_z_range``): a torso above it ends the episode as a failure, an
+    upright one below it does not; the config's value reaches the env."""
+    from hac.factory import make_env
+
+    env = AntMazeEnv(num_envs=2, max_steps=5, fail_height=1.0, seed=0)
+    td = env.reset()
+    d = env._data[1]
+    d.qpos[2] = 2.0  # upright, far above 1 m: still above it after one action
+    mujoco.mj_forward(env.model, d)
+    nxt = env.step(td.set(keys.ACTION, torch.zeros(2, 8)))["next"]
+    assert nxt[keys.FAILED].squeeze(-1).tolist() == [False, True]
+    assert nxt[keys.TRUNCATED].squeeze(-1).tolist() == [False, True]
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        cfg = compose("train", overrides=["env=ant", "layers=2", "debug=ci", "env.fail_height=1.0"])
+    assert make_env(cfg, 1, 0).fail_height == 1.0
+
+
 @pytest.mark.parametrize("fail_up", [0.0, 0.9999])
 def test_test_episodes_count_the_ones_that_ended_in_a_failure(conf_dir, fail_up):
     """``EvalResult.failed``: the test episodes that ended in the env's failure (the trainer logs their share as

@@ -3,7 +3,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from analysis.train_run import train_from_config
+from analysis.train_run import build_trainer, train_from_config
 from hac.checkpoint import load_checkpoint, save_checkpoint
 from tests.helpers import make_agent
 
@@ -183,3 +183,22 @@ def test_a_resume_starts_with_empty_buffers_unless_they_were_saved(conf_dir, tmp
         assert after_load[0] == saved and min(saved) > 0
     else:
         assert after_load == [[0, 0]]
+
+
+def test_the_trainer_logs_the_share_of_failed_test_episodes_only_for_an_env_with_failures(conf_dir, tmp_path):
+    """``test/failed`` beside ``test/success``: the share of test episodes that ended in the env's failure, logged
+    only when the env has failures (``EvalResult.failed`` not None); the point maze has none, so a run logs none."""
+    from hac.evaluator import EvalResult
+
+    trainer = build_trainer(_cfg(conf_dir), tmp_path)
+    logged, log = [], trainer.tracker.log_metrics
+    trainer.tracker.log_metrics = lambda metrics, step: (logged.append(dict(metrics)), log(metrics, step))
+    four = torch.tensor([False, False, True, False])
+    trainer._record(0, EvalResult(0.25, four, torch.tensor([5, 5, 2, 5]), None, torch.tensor([True, False, False, True])), None)
+    assert logged[-1]["test/failed"] == 0.5 and logged[-1]["test/success"] == 0.25
+    trainer._record(1, EvalResult(0.25, four, torch.tensor([5, 5, 2, 5])), None)
+    assert "test/failed" not in logged[-1]
+    logged.clear()
+    trainer.run()
+    tests = [m for m in logged if "test/success" in m]
+    assert tests and not any("test/failed" in m for m in tests)
