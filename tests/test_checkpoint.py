@@ -202,3 +202,11 @@ def test_the_trainer_logs_the_share_of_failed_test_episodes_only_for_an_env_with
     trainer.run()
     tests = [m for m in logged if "test/success" in m]
     assert tests and not any("test/failed" in m for m in tests)
+
+
+def test_updates_per_batch_as_a_list_gives_each_layer_its_own_count(conf_dir, tmp_path):
+    """``train.updates_per_batch=[2, 5]``: layer 0 updates twice a batch and layer 1 five times (the layers then
+    update one by one, not stacked), each batch once learning has started."""
+    res = train_from_config(_cfg(conf_dir, ["train.updates_per_batch=[2,5]"]), tmp_path)
+    n0, n1 = (o["n_updates"] for o in load_checkpoint(res.last_checkpoint)["optim"])
+    assert n0 > 0 and n0 % 2 == 0 and n1 == n0 // 2 * 5

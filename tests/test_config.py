@@ -197,3 +197,19 @@ def test_workers_get_typed_specs_not_the_config(conf_dir):
         assert any(isinstance(a, ActingSpec) for a in no_config([*build.args, *build.keywords.values()]))
     finally:
         evaluator.close()
+
+
+def test_exploration_from_the_config_reaches_the_policy_and_the_workers(conf_dir):
+    """``agent.exploration.*`` (per-layer lists, ``in_reach``) is what the trainer's policy and the collector
+    workers' spec explore with, not a default."""
+    from envs.point_maze import PointMazeEnv
+    from hac.factory import acting_spec, make_policy
+    from hac.policy import Exploration
+
+    cfg = _compose(conf_dir, ["layers=3", "agent.exploration.in_reach=true", "agent.exploration.random_prob=[0.1,0.2,0.3]",
+                              "agent.exploration.noise=[0,0.05,0.1]", "agent.exploration.lambda_test=0.4"])
+    want = Exploration((0.1, 0.2, 0.3), (0.0, 0.05, 0.1), 0.4, True)
+    assert make_policy(cfg, make_agent(cfg, PointMazeEnv(num_envs=1).spaces, 0), 0).exploration == want
+    assert acting_spec(cfg).agent.exploration == want
+    one = _compose(conf_dir, ["agent.exploration.random_prob=0.05"])
+    assert acting_spec(one).agent.exploration == Exploration(0.05, 0.1, 0.3, False)
