@@ -275,3 +275,29 @@ def test_the_learned_distance_gives_the_same_answers_in_any_chunking(conf_dir):
         assert torch.allclose(d1, d2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-5)
         assert torch.allclose(a[torch.arange(23), torch.arange(23)], d1, atol=1e-5)
     assert small.stats.q_evals == whole.stats.q_evals == agent.k * (37 * 23 + 23)
+
+
+def test_the_first_plans_asked_32_a_call_keep_each_episode_its_own_start_goal_and_plan():
+    """``execute`` asks for the first plans in calls of 32 (``solve_many``): past the first call every episode
+    must still get the plan of its own (start, goal), and ``on_plan`` its own episode index."""
+    from planners.vanilla import VanillaHAC
+
+    class Recording(VanillaHAC):
+        calls = []
+
+        def solve_many(self, starts, goals, **kw):
+            self.calls.append((starts.clone(), goals.clone()))
+            return super().solve_many(starts, goals, **kw)
+
+    env, agent, ctx = _world(1)
+    starts, goals = _pairs(1, 40)
+    big = PointMazeEnv(resize_factor=1, num_envs=40, seed=0)
+    seen = []
+    ex = execute(Recording().setup(ctx), agent, with_policy_state(big, HierarchicalPolicy(agent)), starts, goals, budget=BUDGET,
+                 rng=torch.Generator(), max_steps=1, on_plan=lambda b, plan, planner: seen.append((b, plan.waypoints[-1].clone())))
+    assert [len(s) for s, _ in Recording.calls] == [32, 8]
+    asked_s, asked_g = torch.cat([s for s, _ in Recording.calls]), torch.cat([g for _, g in Recording.calls])
+    assert torch.allclose(agent.spaces.f_state_to_goal(asked_s), starts) and torch.equal(asked_g, goals)
+    assert [b for b, _ in seen] == list(range(40))
+    assert all(torch.equal(w, goals[b]) for b, w in seen)
+    assert all(torch.equal(p.waypoints[-1], goals[b]) for b, p in enumerate(ex.plans)) and len(ex.plan_time) == 40
