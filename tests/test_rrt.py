@@ -184,6 +184,18 @@ def test_smoothing_shortcuts_to_reachable_waypoints():
     assert bool((d < 4.5).all())
 
 
+@pytest.mark.parametrize("smooth_layer, threshold, kept", [(-1, None, [0, 2, 3]), (1, None, [0, 2, 3]), (0, None, [0, 1, 3]),
+                                                            (-1, 4.7, [0, 3])])
+def test_the_shortcut_threshold_defaults_to_the_smoothing_layers_own(smooth_layer, threshold, kept):
+    """``smooth_threshold: null``: the top layer shortcuts where ``-Q < H - 0.5`` (4.5 here), a lower layer at
+    its own collision-check threshold (``thresholds[m]``); a given ``smooth_threshold`` replaces both."""
+    agent = plane_agent(3, 5, ENV)
+    rrt = _rrt(agent, smooth=True, smooth_layer=smooth_layer, thresholds=[3.0, 4.3], smooth_threshold=threshold)
+    rrt.dist.from_one = lambda i, s, later: torch.tensor([2.9, 4.2, 4.6]) if len(later) == 3 else torch.zeros(len(later))
+    points = torch.tensor([[1.5, 1.5], [2.5, 1.5], [3.5, 1.5], [4.5, 1.5]])
+    assert torch.equal(rrt._shortcut(points), points[kept])
+
+
 def test_tree_costs_match_a_loop_and_rewiring_keeps_a_consistent_tree():
     t = Tree(2, 2, "cpu", capacity=2)
     for j, (p, c) in enumerate([(-1, 0.0), (0, 1.0), (1, 2.0), (0, 0.5), (3, 4.0), (2, 1.5)]):

@@ -207,3 +207,18 @@ def test_evaluation_with_viz_rerun_records_every_episode(conf_dir, tmp_path):
     assert "/maze/qmap/layer_2" in chunks
     # the Q-maps are static, so they show beside the trees on the plan_step timeline
     assert all(c.is_static for c in RrdReader(str(rrd)).stream() if str(c.entity_path).startswith("/maze/qmap"))
+
+
+def test_the_default_qmap_goal_is_the_free_cell_farthest_from_the_first():
+    """``viz.goal: null`` / ``qmap goal: null``: the centre of the free cell farthest (geodesic) from the first free
+    cell: on FourRooms, in another room than the first cell's."""
+    from analysis.qmap_probe import default_qmap_goal
+    from envs.grid_maze import free_cells
+
+    goal = default_qmap_goal(ENV)
+    centres = ENV.from_cells(free_cells(ENV.walls.cpu()).float() + 0.5)
+    d = ENV.geodesic(centres[:1].expand_as(centres), centres)
+    assert bool((centres == goal).all(-1).any())  # a free cell's centre
+    assert float(ENV.geodesic(centres[:1], goal[None])) == float(d[torch.isfinite(d)].max())
+    rooms = ENV.room_of(torch.stack([centres[0], goal]))
+    assert rooms[0] != rooms[1] and float(d.max()) > 10
