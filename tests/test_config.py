@@ -213,3 +213,18 @@ def test_exploration_from_the_config_reaches_the_policy_and_the_workers(conf_dir
     assert acting_spec(cfg).agent.exploration == want
     one = _compose(conf_dir, ["agent.exploration.random_prob=0.05"])
     assert acting_spec(one).agent.exploration == Exploration(0.05, 0.1, 0.3, False)
+
+
+def test_train_ray_settings_become_ray_init_arguments_and_actor_resources(conf_dir, monkeypatch):
+    """``train.ray``: ``num_cpus`` caps a local instance only (no ``address``, no ``RAY_ADDRESS``), ``runtime_env``
+    goes to ``ray.init``, and each collector actor asks for ``cpus_per_worker`` and ``memory_per_worker_gb``."""
+    from hac.factory import ray_options
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    base = ["train.collector=ray", "train.ray.num_cpus=3", "train.ray.cpus_per_worker=0.5", "train.ray.memory_per_worker_gb=0.25"]
+    o = ray_options(_compose(conf_dir, [*base, "train.ray.runtime_env={working_dir:.}"]))
+    assert o["init"]["num_cpus"] == 3 and o["init"]["address"] is None and o["init"]["runtime_env"] == {"working_dir": "."}
+    assert o["worker_resources"] == {"num_cpus": 0.5, "num_gpus": 0, "memory": 2**28}
+    assert "num_cpus" not in ray_options(_compose(conf_dir, [*base, "train.ray.address=auto"]))["init"]  # a cluster's own
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:6379")
+    assert "num_cpus" not in ray_options(_compose(conf_dir, base))["init"]

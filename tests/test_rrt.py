@@ -173,6 +173,35 @@ def test_nodes_stay_where_the_buffer_has_been_with_support_radius():
         _rrt(agent, support_radius=0.5)
 
 
+def test_support_layer_and_support_points_pick_which_buffer_states_count():
+    """``support_layer``: whose replay buffer says where the agent has been (layer 1's covers the whole maze,
+    layer 0's only columns <= 6: the goal at column 9.5 is reached with the one, not the other);
+    ``support_points``: that many of its states, evenly strided."""
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from envs import keys
+
+    agent = plane_agent(3, 5, ENV)
+    gen = torch.Generator().manual_seed(0)
+    for layer, cols in ((0, 6.0), (1, 11.0)):
+        pos = torch.rand(3000, 2, generator=gen) * torch.tensor([11.0, cols])
+        buf = TensorDictReplayBuffer(storage=LazyTensorStorage(3000))
+        buf.extend(TensorDict({keys.T_STATE: pos}, batch_size=[3000]))
+        agent.layers[layer].buffer = buf
+    budget, s, g = Budget(max_time=None, max_iterations=300), torch.tensor([1.5, 1.5]), torch.tensor([1.5, 9.5])
+    status = {}
+    for layer in (0, 1):
+        rrt = _rrt(agent, goal_bias=0.3, random_goal_prob=0.3, support_radius=0.5, support_layer=layer)
+        status[layer] = rrt.solve(s, g, budget=budget, rng=torch.Generator().manual_seed(0)).status
+    assert status == {0: Status.APPROXIMATE, 1: Status.EXACT}
+    few = _rrt(agent, support_radius=0.5, support_layer=1, support_points=100)
+    every = agent.layers[1].buffer.storage[torch.linspace(0, 2999, 100).long()][keys.T_STATE]
+    assert torch.equal(few._support, every)
+    with pytest.raises(ValueError, match="support_layer must be in"):
+        _rrt(agent, support_radius=0.5, support_layer=3)
+
+
 def test_smoothing_shortcuts_to_reachable_waypoints():
     agent = plane_agent(3, 5, ENV)
     s, g = torch.tensor([1.5, 1.5]), torch.tensor([9.5, 9.5])
