@@ -1,6 +1,6 @@
 """Benchmark (not CI): the PRM's first plans solved one at a time against ``solve_many`` (batched).
 
-    python bench/prm_batch.py --checkpoint <FourRooms best.pt> [--queries 100] [--json bench/results/prm_batch.json]
+    python bench/prm_batch.py --checkpoint <FourRooms best.pt> [--queries 100] [--threads 1] [--json bench/results/prm_batch.json]
 
 ``planner=prm`` as shipped (sparsified) and with the full roadmap (``sparsify: null``), built once
 with ``prepare``; the same seeded cross-room queries both ways, twice; reports the wall time for all
@@ -31,9 +31,10 @@ def main() -> None:
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--queries", type=int, default=100)
     ap.add_argument("--per-call", type=int, default=32, help="queries per solve_many call (the executor's)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (evaluate.py's num_threads); 1: the project's default")
     ap.add_argument("--json", default=str(ROOT / "bench/results/prm_batch.json"))
     args = ap.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     agent, spec = agent_from_checkpoint(load_checkpoint(args.checkpoint), "cpu")
     env = spec.build(1, 0)
     starts, goals = env.sample_pairs(args.queries, torch.Generator().manual_seed(3))
@@ -62,7 +63,7 @@ def main() -> None:
                    "one_at_a_time_ms": round(1e3 * (t1 - t0), 1), "batched_ms": round(1e3 * (t2 - t1), 1), "same_plans": int(same), **build}
             print(json.dumps(row), flush=True)
             rows.append(row)
-    out = {"checkpoint": args.checkpoint, "queries": args.queries, "per_call": args.per_call, "rows": rows}
+    out = {"checkpoint": args.checkpoint, "queries": args.queries, "per_call": args.per_call, "threads": args.threads, "rows": rows}
     Path(args.json).write_text(json.dumps(out, indent=1))
     print(f"wrote {args.json}")
 

@@ -108,6 +108,22 @@ def test_hindsight_goal_final(agent):
     assert tr0[keys.T_REWARD].tolist() == [-1.0, 0.0, -1.0, 0.0]
 
 
+def test_windows_stay_apart_across_envs_when_there_are_more_envs_than_steps(agent):
+    """Five envs of the same 4-step trajectory (more envs than steps a batch): each env's layer-0 windows are its
+    own, so every env gets the hand-worked final goals, none taken from another env's window."""
+    many = torch.cat([frames()] * 5, 0)
+    acts = layer_actions(many, 0)
+    assert int(acts.window.unique().numel()) == 10  # 2 windows an env
+    tr = hindsight_goal_transitions(acts, 0, agent, HindsightGoals("final", 1))
+    assert torch.equal(tr[keys.T_GOAL], torch.stack([S[2], S[2], S[4], S[4]] * 5))
+
+
+def test_no_hindsight_goals_asked_gives_none(agent):
+    acts = layer_actions(frames(), 1)
+    tr = hindsight_goal_transitions(acts, 1, agent, HindsightGoals("final", 0))
+    assert tr.shape == (0,) and tr[keys.T_GOAL].shape == (0, 2)
+
+
 def test_hindsight_goal_future_draws_only_later_goals(agent):
     her = HindsightGoals("future", 200)
     acts = layer_actions(frames(), 1)
