@@ -156,7 +156,7 @@ def actor_loss(actor, critic, batch, cfg: LossConfig, noise: dict | None = None,
         a = actor.squash(s, pre)
     if cfg.actor_objective == "logit":
         z = critic.logits(s, g, a, detach=True)
-        loss = z.max(-2).values.mean(-1) if cfg.algo == "sac" else z.mean((-2, -1))
+        loss = z.mean((-2, -1))  # (SAC takes actor_objective=q only: ``validate``)
     else:
         q = critic(s, g, a, detach=True)
         loss = -q.min(-2).values.mean(-1) if cfg.algo == "sac" else -q.mean((-2, -1))

@@ -77,7 +77,7 @@ def test_distributional_critic_is_bounded_optimistic_and_its_loss_is_the_cross_e
             ce = -(m * c.log_probs(s, s + 1, torch.zeros(n, 2))).sum(-1).mean(-1).sum()
         assert torch.allclose(loss, ce, atol=1e-5), algo
         assert torch.allclose(y, (m * ATOMS).sum(-1), atol=1e-5)
-        assert q.shape == (2, n)
+        assert q.shape == (2, n) and torch.allclose(q, c(s, s + 1, torch.zeros(n, 2)), atol=1e-6)  # each member's expectation
 
 
 def test_the_distributional_critic_refuses_the_logit_objective():
