@@ -213,6 +213,7 @@ def test_exploration_from_the_config_reaches_the_policy_and_the_workers(conf_dir
     assert acting_spec(cfg).agent.exploration == want
     one = _compose(conf_dir, ["agent.exploration.random_prob=0.05"])
     assert acting_spec(one).agent.exploration == Exploration(0.05, 0.1, 0.3, False)
+    assert acting_spec(_compose(conf_dir, [])).agent.exploration == Exploration()  # the code's defaults are the config's
 
 
 def test_train_ray_settings_become_ray_init_arguments_and_actor_resources(conf_dir, monkeypatch):

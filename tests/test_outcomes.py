@@ -151,7 +151,7 @@ def test_the_stuck_test_defaults_to_h_squared_actions_and_twice_the_goal_thresho
     env = PointMazeEnv(num_envs=1, seed=0)
     agent = plane_agent(2, 5, env)
     assert stuck_settings(agent) == (25, pytest.approx(2 * float(env.spaces.goal_threshold.max())))
-    assert stuck_settings(agent, 8, 0.3) == (8, 0.3)
+    assert stuck_settings(agent, 8, 0.3) == (8, 0.3) and stuck_settings(agent, 1)[0] == 1  # one action is a window
     with pytest.raises(ValueError, match="stuck_window must be >= 1"):
         stuck_settings(agent, 0)
     # executed: pressed against the wall (``_Across``'s first waypoint), re-planned once stuck for the default 25 actions
@@ -317,3 +317,29 @@ def test_a_handed_over_episode_stuck_again_is_handed_back_to_the_planner(monkeyp
     with pytest.raises(ValueError, match="handbacks must be >= 0"):
         execute(Straight().setup(ctx), agent, tenv, s, g, budget=Budget(max_time=1.0), rng=torch.Generator(),
                 max_steps=10, handbacks=-1)
+
+
+def test_a_waypoint_not_reached_in_its_steps_is_missed_after_exactly_that_many():
+    """``waypoint_steps``: a waypoint the agent has not reached after that many actions is missed (with ``replan``:
+    re-planned from where it stands): 3 steps a waypoint in 7 actions re-plan twice, at actions 3 and 6."""
+    from hac.oracle import OracleAgent
+
+    env = PointMazeEnv(num_envs=1, seed=0)
+    agent = OracleAgent(env, 2, 5, buffer_states=0)
+    s, g = torch.tensor([[1.5, 1.5]]), torch.tensor([[9.5, 9.5]])  # far: not reached in 7 actions
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    ex = execute(PLANNERS["vanilla"]().setup(ctx), agent, with_policy_state(env, HierarchicalPolicy(agent)), s, g,
+                 budget=Budget(max_time=1.0), rng=torch.Generator(), max_steps=7, waypoint_steps=3, replan=True, max_replans=10)
+    assert int(ex.replans[0]) == 2 and not bool(ex.success[0])
+
+
+def test_the_plan_length_is_the_polyline_from_the_start_through_the_waypoints():
+    from planners.executor import plan_length
+
+    assert plan_length(torch.tensor([0.0, 0.0]), torch.tensor([[3.0, 4.0], [3.0, 0.0]])) == pytest.approx(9.0)
+    env = PointMazeEnv(num_envs=2, seed=0)
+    agent = plane_agent(2, 5, env)
+    s, g = torch.tensor([[1.5, 1.5], [1.5, 1.5]]), torch.tensor([[1.5, 4.5], [4.5, 4.5]])
+    ex = execute(PLANNERS["vanilla"]().setup(PlanningContext(agent)), agent, with_policy_state(env, HierarchicalPolicy(agent)),
+                 s, g, budget=Budget(max_time=1.0), rng=torch.Generator(), max_steps=1)
+    assert torch.allclose(ex.plan_length, torch.tensor([3.0, 18 ** 0.5]))  # vanilla's plan: the goal itself
