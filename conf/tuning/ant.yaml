@@ -10,7 +10,9 @@ agent:
                             # against .48 / .32 with batch 256 and 0.2 (bench/results/train_ant_b1024_r01_s*.json)
   exploration:
     random_prob: 0.1        # uniform random actions (the point maze's 0.2; 0.3 with noise 0.2 collapsed, 0.05 stalled near .3)
-  n_critics: 1              # what the ant checkpoints were trained with (the point maze's default is 2)
+  n_critics: 2              # the 2-critic ensemble with 300 updates a batch (below): four rooms best .92 / .94 / .72 by 1M on
+                            # seeds 0 / 1 / 2 against .60 / .68 / .72 with one critic and 150 (bench/results/train_ant_ens_u300_s*.json);
+                            # the ant checkpoints before 2026-12-21 were trained with 1 (each checkpoint keeps its own)
 train:
   total_steps: 4_000_000    # four rooms first reached 80% test success at ~3.0M env steps (63 min on 2 cores)
   num_envs: 4               # with 150 updates a batch (below): the same updates per env step as 16 envs and 600, with weights
@@ -21,7 +23,9 @@ train:
   collector_workers: 1      # 2 gave the same env steps/s here (457 vs 451): the updates are what limits it
   evaluator: async          # 50 test episodes of 500 actions: in another process, off the trainer's path
   learning_starts: 8_000
-  updates_per_batch: 150
+  updates_per_batch: 300     # with 2 critics (above): 80% test success at 0.71M / 0.60M env steps, 90% at 0.91M / 0.71M on seeds
+                            # 0 / 1 (seed 2: best .72); twice the updates of the 150 the num_envs comment was measured with, so
+                            # about half the env steps/s (243 against 394-583): the trainer bounds the wall time
   eval_every: 100_000
   eval_episodes: 50
   checkpoint_every: 50_000
