@@ -127,7 +127,8 @@ def test_an_env_file_holds_the_env_and_its_tuning_file_the_rest(conf_dir):
         if path.read_text().startswith("# @package _global_"):
             assert set(OmegaConf.load(path)) <= {"env", "defaults"}, f"{path.name}: agent / train values go in conf/tuning/"
     ant = _compose(conf_dir, ["env=ant"])  # env=ant still brings the ant's agent and training values
-    assert ant.agent.relative_inputs and ant.agent.H == 9 and (ant.train.num_envs, ant.train.updates_per_batch, ant.agent.n_critics) == (4, 300, 2)
+    assert ant.agent.relative_inputs and ant.agent.H == 9
+    assert (ant.train.num_envs, ant.train.updates_per_batch, ant.agent.n_critics) == (4, 300, 2)
     reacher = _compose(conf_dir, ["env=ant_reacher"])  # the ant's, with its own budget and batch
     assert reacher.agent.relative_inputs and reacher.train.total_steps == 1_500_000 and reacher.env.cell == 4.0
     assert (reacher.train.num_envs, reacher.train.updates_per_batch, reacher.agent.batch_size) == (16, 600, 256)
