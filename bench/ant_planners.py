@@ -26,21 +26,22 @@ from analysis.compare import table  # noqa: E402
 from analysis.evaluate_run import evaluate_from_config  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
 
-# Settings measured before planner=rrt re-planned by default (planner.replan) and before the PRM sparsified by
-# default pin execute.replan=false / planner.sparsify=null, so that each keeps the meaning its figures had.
+# The settings on planner=rrt_fine were measured as planner=rrt, before the top layer's nodes became its default
+# (layer 1's nodes, what rrt_fine keeps). Settings measured before planner=rrt re-planned by default (planner.replan)
+# and before the PRM sparsified by default pin execute.replan=false / planner.sparsify=null, so that each keeps the meaning its figures had.
 SETTINGS = {
     "vanilla": ["planner=vanilla"],
     "vanilla_replan": ["planner=vanilla", "execute.replan=true"],
     # the seed's own settings: layer 0 walks the path, 50 actions a waypoint, no re-planning
     "rrt_paper": ["planner=rrt_paper"],
-    "rrt": ["planner=rrt", "execute.replan=false"],
+    "rrt": ["planner=rrt_fine", "execute.replan=false"],
     # layer 0 walks the tree's nodes without restarting at each one, 27 actions a waypoint
-    "rrt_l0_keep": ["planner=rrt", "execute.replan=false", "execute.reset_on_waypoint=false", "execute.waypoint_steps=27"],
+    "rrt_l0_keep": ["planner=rrt_fine", "execute.replan=false", "execute.reset_on_waypoint=false", "execute.waypoint_steps=27"],
     "rrt_paper_keep": ["planner=rrt_paper", "execute.reset_on_waypoint=false"],
-    "rrt_replan": ["planner=rrt", "planner.tie_tol=0.3", "execute.replan=true"],
+    "rrt_replan": ["planner=rrt_fine", "planner.tie_tol=0.3", "execute.replan=true"],
     # ours: shortcut the tree's path with layer 1's check; layers 0-1 walk it (H^2 actions a waypoint)
-    "rrt_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3", "execute.replan=false"],
-    "rrt_l1_replan": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
+    "rrt_l1": ["planner=rrt_fine", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3", "execute.replan=false"],
+    "rrt_l1_replan": ["planner=rrt_fine", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
                       "execute.replan=true"],
     # ours: the whole hierarchy walks the tree's path, shortcut to hops the top layer deems within
     # smooth_threshold of its own actions (waypoints at the doors instead of one far goal)
@@ -58,7 +59,7 @@ SETTINGS = {
     "prm_l1_fb": ["planner=prm_l1", "planner.max_dist=3.0", "execute.replan=true", "execute.fallback=true"],
     "prm_l1_fb0": ["planner=prm_l1", "planner.max_dist=3.0", "execute.replan=true", "execute.max_replans=0",
                    "execute.fallback=true"],
-    "rrt_l1_fb": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
+    "rrt_l1_fb": ["planner=rrt_fine", "planner.smooth=true", "planner.smooth_layer=1", "planner.tie_tol=0.3",
                   "execute.replan=true", "execute.fallback=true", "budget.max_time=0.1"],
     # the ant's tree (rrt_top's), its path shortcut to hops layer 1 deems within 3 of its actions and walked
     # by layers 0-1, with the same hand-over (after the re-plans, or at once: _fb0)
@@ -101,6 +102,12 @@ SETTINGS = {
                                    "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "execute.handbacks=3",
                                    "budget.max_time=null", "budget.max_iterations=150"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
+    # the configs as a user gets them: planner=rrt (the top layer's subgoals are the nodes; "rrt_coarse" in the JSONs
+    # from before it was the default) and the paper's granularity ("rrt_as_is" there: planner=rrt before then)
+    "rrt_as_is": ["planner=rrt"],
+    "rrt_fine_as_is": ["planner=rrt_fine"],
+    # planner=rrt's path shortcut to the hops layer 1 (the layer that walks it) deems reachable, at its own threshold
+    "rrt_smooth_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],
 }
 

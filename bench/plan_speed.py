@@ -42,7 +42,7 @@ from planners.comparison import cross_room_pairs  # noqa: E402
 from planners.distance import LearnedDistance  # noqa: E402
 from tests.mazes import HELD_OUT  # noqa: E402
 
-PLANNERS = ("rrt", "rrt_coarse", "rrt_connect", "rrt_paper", "prm", "vanilla")
+PLANNERS = ("rrt", "rrt_fine", "rrt_connect", "rrt_paper", "prm", "vanilla")
 
 
 def planner_cfg(name: str, overrides=()):

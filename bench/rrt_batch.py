@@ -2,7 +2,7 @@
 
     python bench/rrt_batch.py [--checkpoint <FourRooms best.pt>] [--queries 64] [--json bench/results/rrt_batch.json]
 
-``planner=rrt`` / ``rrt_coarse`` / ``rrt_connect`` as shipped, on the exact oracle (FourRooms at resize
+``planner=rrt`` / ``rrt_fine`` / ``rrt_connect`` as shipped, on the exact oracle (FourRooms at resize
 1 and 5, cross-room pairs) and, with ``--checkpoint``, on a trained agent; the same queries both ways
 under the evaluation's budget (2 s a solve), ``--per-call`` queries a call (the executor's 32).
 Reports the wall time for all queries, the exact plans, and the network passes (calls of the agent's
@@ -34,7 +34,7 @@ from planners.comparison import cross_room_pairs  # noqa: E402
 sys.path.insert(0, str(ROOT / "bench"))
 from plan_speed import planner_cfg  # noqa: E402  (conf/planner/<name>.yaml as evaluate.py composes it)
 
-PLANNERS = ("rrt", "rrt_coarse", "rrt_connect")
+PLANNERS = ("rrt", "rrt_fine", "rrt_connect")
 
 
 def compare(agent, env, starts, goals, per_call: int, budget: Budget, label: str) -> list[dict]:

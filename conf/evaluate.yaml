@@ -28,7 +28,7 @@ execute:
   waypoint_steps: null  # primitive steps per waypoint; null: H ** (layer + 1)
   replan: null        # re-plan from the current state when a waypoint is missed or the agent is stuck; null: the
                       # planner config's own default (its `replan` key: true for planner=rrt and the configs built on it,
-                      # rrt_top, rrt_l1, rrt_coarse, rrt_connect; false for rrt_paper, vanilla and the PRMs)
+                      # rrt_fine, rrt_top, rrt_l1, rrt_connect; false for rrt_paper, vanilla and the PRMs)
   max_replans: 3
   stuck_window: null  # stuck: this many actions within stuck_radius of one point (null: H ** 2)
   reset_on_waypoint: true   # each new waypoint restarts the executing layers; false: the layers below finish their subgoals

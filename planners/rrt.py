@@ -30,9 +30,9 @@ everything below it (never picked or returned again) and the search goes on.
 The search fixes (ours, off in the class, on in ``conf/planner/rrt.yaml``): ``connect`` (the node
 layer's goal joins the tree when the layer below deems it reachable), ``block`` (a node whose
 attempt toward a goal added nothing is not picked for it again). ``node_layer`` picks the layer
-whose subgoals become nodes (1: the paper; the top: ``planner=rrt_coarse``). Every node is scored
+whose subgoals become nodes (1: the paper, ``planner=rrt_fine``; the top: ``planner=rrt``). Every node is scored
 once per (layer, goal) (``_scores``): the nearest-node pass also yields the policy's proposal.
-``ask_ahead`` (ours, on in ``rrt.yaml``): a check's round also asks what the next step needs from another layer
+``ask_ahead`` (ours, on in ``rrt_fine.yaml``): a check's round also asks what the next step needs from another layer
 (``_check``), so a node that joins costs one round of waiting on the networks instead of two.
 
 A solve is a generator (``_search``) that yields each network pass it needs (an ``_Ask``: layer i's

@@ -40,7 +40,8 @@ def test_every_planner_evaluates_the_same_pairs_with_the_oracle(oracle_reports):
         s = r["summary"]
         assert s["success_rate"] == 1.0, name
         assert s["episodes"] == 3 and len(r["episodes"]["waypoints"]) == 3
-        assert 0.8 < s["path_length_ratio_median"] < 2.0
+        # planner=rrt's nodes are the top layer's hops (up to H^2 cells): a detour toward a random goal is a whole hop
+        assert 0.8 < s["path_length_ratio_median"] < (3.0 if name == "rrt" else 2.0), name
         assert sum(b["episodes"] for b in s["success_by_distance"]) == 3
         saved = json.loads((out / name / "evaluation.json").read_text())
         assert saved["summary"]["success_rate"] == 1.0

@@ -35,24 +35,24 @@ def _world(maze: str):
     return env, agent, pairs
 
 
-@pytest.mark.parametrize("name", ["rrt", "rrt_coarse", "rrt_connect"])
+@pytest.mark.parametrize("name", ["rrt_fine", "rrt", "rrt_connect"])
 @pytest.mark.parametrize("maze", sorted(HELD_OUT))
 def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
-    """planner=rrt / rrt_coarse / rrt_connect as shipped, with the oracle: every one of 12 uniform pairs gets an
+    """planner=rrt_fine / rrt / rrt_connect as shipped, with the oracle: every one of 12 uniform pairs gets an
     exact plan within 300 iterations, its waypoints in free space, each within reach of the one before
-    by the check of the layer that walks them (layer 0; layer 1 for rrt_coarse)."""
+    by the check of the layer that walks them (layer 0; layer 1 for rrt)."""
     env, agent, (starts, goals) = _world(maze)
     planner = make_planner(_planner_cfg(name).planner).setup(PlanningContext(agent, goal_valid=env.is_free))
     thr = agent.H - 0.5
     for s, g in zip(starts, goals):
         plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
         assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist(), plan.stats)
-        assert plan.layer == (1 if name == "rrt_coarse" else 0)
+        assert plan.layer == (1 if name == "rrt" else 0)
         pts = torch.cat([s[None], plan.waypoints])
         assert bool(env.is_free(pts).all())
         d = LearnedDistance(agent)(plan.layer, pts[:-1], pts[1:])
         assert bool((d[:-1] < thr).all()), (maze, d)  # the last hop: a node within the goal's threshold
-        if name == "rrt_coarse":
+        if name == "rrt":
             assert plan.stats.iterations <= 5  # the top layer's hops: a few iterations
 
 
@@ -317,7 +317,7 @@ def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():
     assert "replan" not in OmegaConf.to_container(paper) or make_planner(paper) is not None  # not a planner argument
 
 
-@pytest.mark.parametrize("name, replans", [("rrt_top", True), ("rrt_l1", True), ("rrt_coarse", True), ("rrt_connect", True),
+@pytest.mark.parametrize("name, replans", [("rrt_top", True), ("rrt_l1", True), ("rrt", True), ("rrt_connect", True),
                                             ("prm", False), ("prm_l1", False), ("prm_top", False)])
 def test_each_planner_config_s_own_replan_default(name, replans):
     """``execute.replan: null`` follows the planner config (``conf/evaluate.yaml``): on for ``rrt`` and every config
@@ -326,7 +326,7 @@ def test_each_planner_config_s_own_replan_default(name, replans):
     assert replan_setting(_planner_cfg(name, f"execute.replan={str(not replans).lower()}")) is (not replans)
 
 
-@pytest.mark.parametrize("name", ["rrt", "rrt_connect"])
+@pytest.mark.parametrize("name", ["rrt", "rrt_fine", "rrt_connect"])
 def test_batched_solves_in_lockstep_give_each_query_the_plan_of_its_own_solve(name):
     """``solve_many``: B searches in lockstep, their asks of one layer answered in one pass. Each plan
     (status, waypoints, cost, the pairs it asked for) is the one ``solve`` gives with that query's own
@@ -385,7 +385,7 @@ def test_a_shared_clock_counts_only_the_time_a_batch_gives_its_query():
     assert clock.exhausted()
 
 
-@pytest.mark.parametrize(("name", "maze"), [("rrt", "u_detour"), ("rrt", "spiral"), ("rrt_connect", "u_detour")])
+@pytest.mark.parametrize(("name", "maze"), [("rrt_fine", "u_detour"), ("rrt_fine", "spiral"), ("rrt_connect", "u_detour")])
 def test_a_lazy_check_returns_only_edges_that_pass_it_and_kills_what_hangs_below_a_failed_one(name, maze):
     """planner.lazy: nodes join unchecked and a found path's edges are checked afterwards. With layer 1 moved
     2 cells along the straight line (which cuts wall corners), many unchecked nodes fail: every edge of every
@@ -413,7 +413,7 @@ def test_a_lazy_check_returns_only_edges_that_pass_it_and_kills_what_hangs_below
         assert not bool((has_parent & dead[q.tree.parent.clamp(min=0)] & ~dead).any())  # no live child of a dead node
         killed += len(q.dead)
     assert killed > 0  # the lazy check did turn nodes down
-    assert (name, maze) != ("rrt", "u_detour") or exact == len(starts)
+    assert (name, maze) != ("rrt_fine", "u_detour") or exact == len(starts)
 
 
 def test_lazy_refuses_the_options_that_need_the_check_at_once():
@@ -436,7 +436,7 @@ class _CheckAlone(HACRRT):
         return d, None, (yield _Ask(i - 1, w.expand(len(t), -1), t))[0]
 
 
-@pytest.mark.parametrize(("maze", "name"), [("spiral", "rrt"), ("u_detour", "rrt"), ("spiral", "rrt_coarse")])
+@pytest.mark.parametrize(("maze", "name"), [("spiral", "rrt_fine"), ("u_detour", "rrt_fine"), ("spiral", "rrt")])
 def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_plan(maze, name):
     """The node layer's check also scores the would-be node toward the layer's goal (what the next step's
     connect check asks of it), and a check above the node layer is the first pass of the expansion below
@@ -445,7 +445,7 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
     The top's check also asks what connect needs once its subgoal joins (the join targets from its node).
     Every cached score after a solve equals a fresh pass over the tree, the plans (one query at a time,
     and 4 in lockstep) are those of a check that asks for nothing more, and each step takes fewer rounds
-    of waiting on the networks. rrt_coarse: the top layer's nodes, whose goals are in G (the check's goal
+    of waiting on the networks. rrt: the top layer's nodes, whose goals are in G (the check's goal
     turned into V)."""
     env, agent, (starts, goals) = _world(maze)
     cfg = OmegaConf.to_container(_planner_cfg(name).planner)
@@ -477,7 +477,7 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
     for x, y, z in zip(*batched):
         assert x.status is y.status is z.status and torch.equal(x.waypoints, z.waypoints) and torch.equal(y.waypoints, z.waypoints)
         assert x.cost == y.cost == z.cost
-    if name == "rrt":
+    if name == "rrt_fine":
         assert rounds[0] < 0.85 * rounds[1] and rounds[1] < 0.85 * rounds[2], rounds
         assert joins[0] < 0.7 * joins[1], joins  # the top's check asked them for its subgoal's node
     else:  # (coarse: 1-2 iterations, mostly connects; no layer above its nodes)
@@ -523,18 +523,18 @@ def test_rrt_connect_grows_both_trees_in_lockstep_and_needs_fewer_rounds():
     for starts, goals in [cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 30, 2024)]:
         ctx = PlanningContext(agent, goal_valid=env.is_free)
         maze = "four_rooms_x5"
-        rrt, connect = (make_planner(_planner_cfg(n).planner).setup(ctx) for n in ("rrt", "rrt_connect"))
-        rounds = {"rrt": 0, "rrt_connect": 0}
+        rrt, connect = (make_planner(_planner_cfg(n).planner).setup(ctx) for n in ("rrt_fine", "rrt_connect"))
+        rounds = {"rrt_fine": 0, "rrt_connect": 0}
         grown = used = 0
         for k, (s, g) in enumerate(zip(starts, goals)):
-            for name, planner in (("rrt", rrt), ("rrt_connect", connect)):  # each query its own seed (bench/plan_speed.py's)
+            for name, planner in (("rrt_fine", rrt), ("rrt_connect", connect)):  # each query its own seed (bench/plan_speed.py's)
                 plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(k))
                 assert plan.status is Status.EXACT
                 rounds[name] += plan.stats.rounds
             q = connect.last_query
             grown += len(q.goal_tree) > 1
             used += q.link[1] > 0  # the trees joined at a goal-tree node other than the goal itself
-        assert rounds["rrt_connect"] < 0.6 * rounds["rrt"], (maze, rounds)
+        assert rounds["rrt_connect"] < 0.6 * rounds["rrt_fine"], (maze, rounds)
         assert grown >= 25 and used >= 15, (maze, grown, used)
 
 
@@ -561,7 +561,7 @@ def test_threshold_margin_sets_the_default_checks_and_a_bad_margin_is_refused():
     """Null thresholds are H - threshold_margin for every layer below the top: rrt's H - 0.5, rrt_connect's H - 0.9."""
     env, agent, _ = _world("far_door")  # H = 5, 3 layers
     ctx = PlanningContext(agent, goal_valid=env.is_free)
-    assert make_planner(_planner_cfg("rrt").planner).setup(ctx).thresholds == [4.5, 4.5]
+    assert make_planner(_planner_cfg("rrt_fine").planner).setup(ctx).thresholds == [4.5, 4.5]
     assert make_planner(_planner_cfg("rrt_connect").planner).setup(ctx).thresholds == pytest.approx([4.1, 4.1])
     assert make_planner(_planner_cfg("rrt_connect", "planner.thresholds=3").planner).setup(ctx).thresholds == [3.0, 3.0]
     with pytest.raises(ValueError, match="threshold_margin must be >= 0"):

@@ -3,7 +3,7 @@
 #   python evaluate.py planner=rrt_paper checkpoint=<ant best.pt>
 # (only layer 0 walks the path, at most 50 actions a waypoint, no re-planning).
 defaults:
-  - rrt
+  - rrt_fine
   - _self_
 goal_bias: 0.85         # the seed's goal bias
 thresholds: [6.3, 8.5]  # layer 0: "not reachable when Q_0 < -7" with H=10, scaled to our ant's H=9; layer 1: H - 0.5

@@ -1,9 +1,9 @@
-# HAC-RRT whose path the whole hierarchy walks (ours, for the ant): the tree grows as in planner=rrt;
+# HAC-RRT whose path the whole hierarchy walks (ours, for the ant): the tree grows as in planner=rrt_fine (layer 1's nodes);
 # its path is shortcut to the hops the top layer deems within smooth_threshold of its own actions, and
 # those waypoints (doors, corners) become the top layer's goals in turn, with re-planning when stuck:
 #   python evaluate.py planner=rrt_top execute.replan=true checkpoint=<ant best.pt>
 defaults:
-  - rrt
+  - rrt_fine
   - _self_
 label: rrt_top
 smooth: true
