@@ -56,6 +56,28 @@ def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
             assert plan.stats.iterations <= 5  # the top layer's hops: a few iterations
 
 
+def test_planner_rrt_plans_the_55x55_four_rooms_in_a_few_top_layer_hops():
+    """planner=rrt as shipped (the top layer's nodes), the oracle on the 55x55 FourRooms (H=7): each of 30
+    cross-room pairs an exact plan within 5 iterations, walked by layers 0-1, every hop within layer 1's
+    check; layer 1's nodes (rrt_fine) need 8-12 nodes on the same paths."""
+    from planners.comparison import cross_room_pairs
+
+    env = PointMazeEnv(resize_factor=5, num_envs=1, seed=0)
+    agent = OracleAgent(env, 3, 7, buffer_states=0)
+    planner = make_planner(_planner_cfg("rrt").planner).setup(PlanningContext(agent, goal_valid=env.is_free))
+    starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 30, 2024)
+    iterations = []
+    for k, (s, g) in enumerate(zip(starts, goals)):
+        plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(k))
+        assert plan.status is Status.EXACT and plan.layer == 1, (k, plan.status, plan.layer)
+        pts = torch.cat([s[None], plan.waypoints])
+        assert bool(env.is_free(pts).all())
+        d = LearnedDistance(agent)(1, agent.spaces.f_goal_to_state(pts[:-1]), agent.to_layer_goal(1, pts[1:]))
+        assert bool((d[:-1] < agent.H - 0.5).all()), (k, d)
+        iterations.append(plan.stats.iterations)
+    assert max(iterations) <= 5, iterations
+
+
 @pytest.mark.parametrize("name, layer", [("rrt_top", 2), ("rrt_l1", 1), ("prm_top", 2), ("prm_l1", 1)])
 def test_the_shipped_ant_planners_plan_for_the_layer_they_name(name, layer):
     """The ant's planners as shipped (``conf/planner/rrt_top.yaml`` ...), on the oracle's FourRooms: exact plans of
