@@ -2,7 +2,7 @@
 RRT-Connect on the true map as the classical reference, in one run.
 
     python bench/plan_speed.py [--checkpoint outputs/.../checkpoints/best.pt] [--pairs 30] [--out bench/results/plan_speed.json]
-    pip install ompl   # for the reference column (skipped, and said so, when it is missing)
+    pip install -e ".[bench]"   # OMPL (pip install ompl), for the reference column (skipped, and said so, when it is missing)
 
 Per planner (``conf/planner/<name>.yaml`` as shipped) and maze: median / p90 solve time, exact /
 approximate / failed counts, Q and pi evaluations, critic passes, rounds (HAC-RRT: the times a solve waited on the
