@@ -197,5 +197,5 @@ def test_every_experiment_recipe_composes_and_each_swept_planner_composes_with_i
     if recipe == "four_rooms_55":
         assert (c.env.resize_factor, c.agent.H, c.train.num_envs) == (5, 7, 8)
     if recipe == "eval_ant_comparison":
-        assert params["planner"] == "vanilla,rrt_paper,rrt_top,prm,prm_top"
+        assert params["planner"] == "vanilla,rrt_paper,rrt,rrt_top,prm,prm_top"
         assert (c.execute.replan, c.budget.max_time, c.episodes, c.pairs, c.pair_seed) == (True, 0.1, 100, "cross_room", 777)
