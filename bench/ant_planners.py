@@ -1,7 +1,7 @@
 """Benchmark (not CI): the paper's comparison on a trained ant, every planner setting on the same pairs.
 
     python bench/ant_planners.py --checkpoint outputs/ant_fr_s0/checkpoints/best.pt --json bench/results/ant_planners_s0.json
-    python bench/ant_planners.py --checkpoint ... --only vanilla rrt_best --episodes 100 --pair-seed 777 [hydra overrides ...]
+    python bench/ant_planners.py --checkpoint ... --only vanilla rrt_coarse --episodes 100 --pair-seed 777 [hydra overrides ...]
 
 Each setting is one ``evaluate.py`` run (tracked in MLflow, experiment ``evaluate_<env>``, named
 after the setting) on ``--episodes`` cross-room pairs drawn with ``--pair-seed`` (the training
@@ -102,10 +102,11 @@ SETTINGS = {
                                    "execute.replan=true", "execute.max_replans=0", "execute.fallback=true", "execute.handbacks=3",
                                    "budget.max_time=null", "budget.max_iterations=150"],
     "prm_top": ["planner=prm_top", "execute.replan=true"],
-    # the configs as a user gets them: planner=rrt (the top layer's subgoals are the nodes; "rrt_coarse" in the JSONs
-    # from before it was the default) and the paper's granularity ("rrt_as_is" there: planner=rrt before then)
-    "rrt_as_is": ["planner=rrt"],
-    "rrt_fine_as_is": ["planner=rrt_fine"],
+    # the configs as a user gets them, under the names they were measured with (ant_planners_coarse_s*.json):
+    # "rrt_as_is" was planner=rrt when it had layer 1's nodes (today's rrt_fine), "rrt_coarse" the top layer's
+    # nodes (today's planner=rrt)
+    "rrt_as_is": ["planner=rrt_fine"],
+    "rrt_coarse": ["planner=rrt"],
     # planner=rrt's path shortcut to the hops layer 1 (the layer that walks it) deems reachable, at its own threshold
     "rrt_smooth_l1": ["planner=rrt", "planner.smooth=true", "planner.smooth_layer=1"],
     "prm_top_keep": ["planner=prm_top", "execute.replan=true", "execute.reset_on_waypoint=false"],

@@ -5,11 +5,11 @@
 - Algorithm 2 (``_expand``): for N steps layer i picks a goal (``_select_goal``), the node nearest
   it by its own Q (Algorithm 3, ``LearnedDistance.nearest``: one batched pass over all nodes), and
   a subgoal from its policy (Algorithm 4, ``_propose``); the subgoal passes the collision check
-  ``-Q_{i-1}(s, v) < threshold_{i-1}`` and goes down to layer i-1, until layer 1, whose
-  interpolated subgoal joins the tree.
-- Algorithm 4: layer 1's subgoal is moved to ``interp_dist`` from the node (in G's units: cells,
+  ``-Q_{i-1}(s, v) < threshold_{i-1}`` and goes down to layer i-1, until the node layer m
+  (``node_layer``: 1 in the paper), whose interpolated subgoal joins the tree.
+- Algorithm 4: layer m's subgoal is moved to ``interp_dist`` from the node (in G's units: cells,
   metres for the ant) and / or to ``interp_frac`` of the way (the seed's code: a third), and layer
-  0's threshold is scaled by the same fraction (``scale_threshold``; the seed's code does not).
+  m-1's threshold is scaled by the same fraction (``scale_threshold``; the seed's code does not).
 
 Nothing here depends on the env: nodes are points of G, a node's state is ``f_{G->S}`` (for the ant,
 standing at rest there), subgoals live in V and reach the tree through ``f_{V->G}``.
@@ -18,7 +18,7 @@ Options for the paper's own diagnosis (section VII, noisy and long plans), off b
 ``smooth`` (shortcut the found path with the reachability check of ``smooth_layer``, which then
 executes the waypoints: layer 0 .. the top, whose goals are in G and whose check is ``-Q < H - 0.5``) and
 ``rewire`` (RRT*-style: each new node takes the cheapest reachable parent, and re-parents the
-nodes it can reach more cheaply). ``interp_retries`` (ours): when layer 0 rejects layer 1's
+nodes it can reach more cheaply). ``interp_retries`` (ours): when layer m-1 rejects layer m's
 interpolated subgoal, try again at half the distance along the same line, up to that many times.
 The straight line from a node to a subgoal around a wall corner cuts the corner, and the
 deterministic nearest-node choice then proposes the same rejected sample over and over.
@@ -68,7 +68,7 @@ class RRTQuery:
     scores: dict = field(default_factory=dict)  # cache: (layer, goal) -> _Scores of the nodes so far
     found: int = -1  # the node that reached the goal
     blocked: set[int] = field(default_factory=set)  # nodes whose extension toward the query goal added nothing (``block``)
-    rejected: list[torch.Tensor] = field(default_factory=list)  # layer-1 samples the collision check turned down
+    rejected: list[torch.Tensor] = field(default_factory=list)  # node-layer samples the collision check turned down
     unchecked: dict[int, tuple[torch.Tensor, float]] = field(default_factory=dict)  # ``lazy``: node -> (its subgoal, threshold)
     ahead: dict = field(default_factory=dict)  # (layer, goal) -> {node: (d, a)}: scores asked before they were needed
     joins_ahead: dict = field(default_factory=dict)  # subgoal -> (targets, d): its would-be connect node's ``_ask_targets``
@@ -119,7 +119,7 @@ class HACRRT(Planner):
 
     def __init__(self, goal_bias: float = 0.5, random_goal_prob: float = 0.1, thresholds: list[float] | float | None = None,
                  interp_dist: float = 1.0, n_steps: int = 10, max_nodes: int = 20_000, smooth: bool = False,
-                 smooth_layer: int = 0, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
+                 smooth_layer: int | None = None, rewire: bool = False, ensemble_reduce: str = "min", interp_retries: int = 0,
                  tie_tol: float | None = 1e-4, interp_frac: float | None = None, scale_threshold: bool = True,
                  smooth_threshold: float | None = None, execute_layer: int | None = None, waypoint_steps: int | None = None,
                  support_radius: float | None = None, support_layer: int = 0, support_points: int = 20_000,
@@ -194,16 +194,21 @@ class HACRRT(Planner):
         if any(x <= 0 for x in t):
             raise ValueError(f"thresholds must be > 0 (they bound -Q, in steps), got {t}")
         # negative layers count from the top, as Python indices (-1: the top layer)
-        self.smooth_layer = self.smooth_layer + agent.k if self.smooth_layer < 0 else self.smooth_layer
-        if self.execute_layer is not None and self.execute_layer < 0:
-            self.execute_layer += agent.k
-        if self.execute_layer is not None and not 0 <= self.execute_layer <= agent.k - 1:
-            raise ValueError(f"execute_layer must be in [0, {agent.k - 1}] or null, got {self.execute_layer}")
         if self.node_layer < 0:
             self.node_layer += agent.k
         if not 1 <= self.node_layer <= agent.k - 1:
             raise ValueError(f"node_layer must be in [1, {agent.k - 1}] (the layer whose subgoals join the tree; -1: the top), "
                              f"got {self.node_layer}")
+        if self.smooth_layer is None:  # the layer whose check the tree's edges passed, which walks them
+            self.smooth_layer = self.node_layer - 1
+        self.smooth_layer = self.smooth_layer + agent.k if self.smooth_layer < 0 else self.smooth_layer
+        if self.execute_layer is not None and self.execute_layer < 0:
+            self.execute_layer += agent.k
+        if self.execute_layer is not None and not 0 <= self.execute_layer <= agent.k - 1:
+            raise ValueError(f"execute_layer must be in [0, {agent.k - 1}] or null, got {self.execute_layer}")
+        if self.execute_layer is not None and self.execute_layer < self.node_layer - 1:
+            raise ValueError(f"execute_layer={self.execute_layer} would walk hops of node_layer={self.node_layer} that only layer "
+                             f"{self.node_layer - 1} is known to reach: set planner.execute_layer >= {self.node_layer - 1} or null")
         if self.node_layer != 1 and self.rewire:
             raise ValueError(f"rewire (RRT*) checks edges with layer 0: it needs node_layer=1, got node_layer={self.node_layer}")
         if not 0 <= self.smooth_layer <= agent.k - 1:
@@ -495,7 +500,7 @@ class HACRRT(Planner):
 
     def _attempt(self, q: RRTQuery, i: int, j: int, s: torch.Tensor, g_star: torch.Tensor, g: torch.Tensor):
         """Layer i's proposal from node j toward ``g_star`` (Algorithm 4; ``g``: the goal of this expansion),
-        its collision check by layer i-1, then layer i-1's expansion toward it (or, at layer 1, the new node)."""
+        its collision check by layer i-1, then layer i-1's expansion toward it (or, at the node layer, the new node)."""
         sp = self.context.spaces
         v, frac, gap = self._propose(i, s, g_star, (yield from self._scores(q, i, g_star)).a[j])  # pi from the nearest-node pass
         if self.lazy and i == self.node_layer:  # no check now: the node joins, its edge checked if a found path uses it
@@ -717,10 +722,10 @@ class HACRRT(Planner):
 
     # Algorithm 4 ----------------------------------------------------------------------------
     def _propose(self, i: int, s: torch.Tensor, g_star: torch.Tensor, v: torch.Tensor | None = None) -> tuple[torch.Tensor, float, float]:
-        """Layer i's subgoal from ``s`` toward ``g_star``; at layer 1 interpolated to at most
+        """Layer i's subgoal from ``s`` toward ``g_star``; at the node layer interpolated to at most
         ``interp_dist`` (in goal space) from ``f_{S->V}(s)``. Returns the subgoal, the fraction
-        (1 above layer 1) that scales layer 0's threshold, and the full proposal's distance in G
-        from the node (inf above layer 1)."""
+        (1 above the node layer) that scales the threshold of the layer below it, and the full proposal's
+        distance in G from the node (inf above the node layer)."""
         sp = self.context.spaces
         if v is None:
             v = self.dist.pi(i, s.unsqueeze(0), g_star.unsqueeze(0))[0]

@@ -108,6 +108,8 @@ EVALUATE = [
                  marks=pytest.mark.skipif(not NO_CUDA, reason="CUDA is available")),
     (["agent=oracle", "planner=rrt", "planner.interp_dist=-1"], "planner=rrt: interp_dist must be > 0"),
     (["agent=oracle", "planner=rrt", "planner.support_radius=0"], "planner=rrt: support_radius must be > 0"),
+    (["agent=oracle", "planner=rrt", "planner.execute_layer=0"], "planner=rrt: execute_layer=0 would walk hops of node_layer=2"),
+    (["agent=oracle", "planner=rrt", "planner.rewire=true"], "planner=rrt: rewire (RRT*) checks edges with layer 0"),
     (["agent=oracle", "planner=prm", "planner.n_nodes=1"], "planner=prm: n_nodes must be >= 2"),
     (["agent=oracle", "planner=prm", "planner.sparsify=9"], "planner=prm: sparsify must be null or in"),
     (["agent=oracle", "planner=prm", "planner.layer=lowest"], "planner=prm: prm layer must be a layer index or 'auto'"),
@@ -162,7 +164,7 @@ def test_evaluation_input(files, overrides, message, tmp_path, capsys):
 
 
 def test_the_catalogue_is_long_enough():
-    assert (len(TRAIN), len(EVALUATE)) == (51, 31)  # the README's count
+    assert (len(TRAIN), len(EVALUATE)) == (51, 33)  # the README's count
 
 
 @pytest.mark.parametrize("script, args, message", [

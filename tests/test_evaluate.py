@@ -11,7 +11,8 @@ from analysis.train_run import train_from_config
 from hac.errors import ConfigError
 
 SMALL = {"prm": ["planner.n_nodes=120", "planner.max_dist=4.0"], "rrt": ["budget.max_time=null", "budget.max_iterations=2000"],
-         "vanilla": [], "rrt_connect": ["budget.max_time=null", "budget.max_iterations=2000"]}
+         "vanilla": [], "rrt_connect": ["budget.max_time=null", "budget.max_iterations=2000"],
+         "rrt_fine": ["budget.max_time=null", "budget.max_iterations=2000"]}
 
 
 def _cfg(conf_dir, *overrides):
@@ -26,7 +27,7 @@ def oracle_reports(tmp_path_factory):
     conf_dir = str(Path(__file__).resolve().parents[1] / "conf")
     out = tmp_path_factory.mktemp("eval")
     reports = {}
-    for name in ("vanilla", "rrt", "prm", "rrt_connect"):
+    for name in ("vanilla", "rrt", "prm", "rrt_connect", "rrt_fine"):
         cfg = _cfg(conf_dir, "agent=oracle", f"planner={name}", *SMALL[name])
         reports[name] = evaluate_from_config(cfg, out / name)
     return out, reports
@@ -35,7 +36,7 @@ def oracle_reports(tmp_path_factory):
 def test_every_planner_evaluates_the_same_pairs_with_the_oracle(oracle_reports):
     out, reports = oracle_reports
     starts = {name: r["episodes"]["start"] for name, r in reports.items()}
-    assert starts["vanilla"] == starts["rrt"] == starts["prm"] == starts["rrt_connect"]
+    assert starts["vanilla"] == starts["rrt"] == starts["prm"] == starts["rrt_connect"] == starts["rrt_fine"]
     for name, r in reports.items():
         s = r["summary"]
         assert s["success_rate"] == 1.0, name
@@ -65,7 +66,7 @@ def test_comparison_table_and_plot(oracle_reports, tmp_path):
     out, _ = oracle_reports
     reports = load_reports([out])
     md = table(reports)
-    assert md.count("\n") == 2 + 4
+    assert md.count("\n") == 2 + 5
     assert "| rrt | oracle | 3 | 1.00" in md
     png = plot_success_by_distance(reports, tmp_path / "s.png")
     assert png.stat().st_size > 1000

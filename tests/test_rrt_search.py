@@ -328,6 +328,29 @@ def test_node_layer_must_name_a_layer_with_one_below():
         HACRRT(node_layer=2, smooth=True, smooth_layer=0).setup(PlanningContext(agent))
 
 
+@pytest.mark.parametrize("name, node_layer, ask_ahead", [("rrt", -1, False), ("rrt_fine", 1, True), ("rrt_top", 1, True),
+                                                          ("rrt_l1", 1, True), ("rrt_paper", 1, True), ("rrt_connect", 1, True)])
+def test_each_shipped_rrt_config_s_tree_is_the_layer_it_was_measured_with(name, node_layer, ask_ahead):
+    """planner=rrt's nodes are the top layer's; the configs measured on layer 1's nodes (the paper's granularity)
+    keep them through rrt_fine, whatever rrt's defaults become."""
+    p = _planner_cfg(name).planner
+    assert (p.node_layer, p.ask_ahead) == (node_layer, ask_ahead)
+
+
+def test_planner_rrt_s_shortcut_and_walk_default_to_the_layer_below_its_nodes():
+    """With the top layer's nodes (3 layers) a path shortcut by default uses layer 1's check, the one its hops
+    passed, and layers 0-1 walk it; a layer that cannot be trusted with those hops is refused."""
+    env, agent, (starts, goals) = _world("u_detour")
+    ctx = PlanningContext(agent, goal_valid=env.is_free)
+    planner = make_planner(_planner_cfg("rrt", "planner.smooth=true").planner).setup(ctx)
+    assert planner.smooth_layer == 1
+    plan = planner.solve(starts[0], goals[0], budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
+    assert plan.status is Status.EXACT and plan.layer == 1
+    assert make_planner(_planner_cfg("rrt_fine", "planner.smooth=true").planner).setup(ctx).smooth_layer == 0
+    with pytest.raises(ValueError, match="set planner.execute_layer >= 1 or null"):
+        make_planner(_planner_cfg("rrt", "planner.execute_layer=0").planner).setup(ctx)
+
+
 def test_planner_rrt_replans_by_default_and_the_paper_settings_do_not():
     assert replan_setting(_planner_cfg("rrt")) is True
     assert replan_setting(_planner_cfg("rrt", "execute.replan=false")) is False
@@ -413,7 +436,7 @@ def test_a_lazy_check_returns_only_edges_that_pass_it_and_kills_what_hangs_below
     2 cells along the straight line (which cuts wall corners), many unchecked nodes fail: every edge of every
     plan (exact or approximate) still passes layer 0's check, a path edge's cost is its checked distance
     (not the provisional threshold), the dead nodes include all their descendants, and on the U-shaped
-    detour every plan of planner=rrt is exact (rrt_connect: the start tree's edges are the lazy ones)."""
+    detour every plan of planner=rrt_fine is exact (rrt_connect: the start tree's edges are the lazy ones)."""
     env, agent, (starts, goals) = _world(maze)
     planner = make_planner(_planner_cfg(name, "planner.interp_dist=2.0", "planner.lazy=true").planner)
     planner.setup(PlanningContext(agent, goal_valid=env.is_free))
@@ -502,7 +525,7 @@ def test_scores_asked_with_a_check_are_those_a_fresh_pass_gives_and_change_no_pl
     if name == "rrt_fine":
         assert rounds[0] < 0.85 * rounds[1] and rounds[1] < 0.85 * rounds[2], rounds
         assert joins[0] < 0.7 * joins[1], joins  # the top's check asked them for its subgoal's node
-    else:  # (coarse: 1-2 iterations, mostly connects; no layer above its nodes)
+    else:  # (rrt, the top layer's nodes: 1-2 iterations, mostly connects; no layer above its nodes)
         assert rounds[0] <= rounds[1] <= rounds[2], rounds
 
 
@@ -536,7 +559,7 @@ def test_a_score_asked_ahead_fills_its_row_and_only_the_others_are_asked():
 def test_rrt_connect_grows_both_trees_in_lockstep_and_needs_fewer_rounds():
     """planner=rrt_connect as shipped, the oracle on the 55x55 FourRooms (30 cross-room pairs, the long chains of
     layer-1 nodes): the goal tree grows while the start tree does (the two trees' asks answered in the same
-    rounds), so the chains meet in between: far fewer rounds than planner=rrt on the same queries (exact
+    rounds), so the chains meet in between: far fewer rounds than planner=rrt_fine on the same queries (exact
     counts), every plan exact, and the trees joined at goal-tree nodes."""
     from planners.comparison import cross_room_pairs
 
@@ -580,7 +603,7 @@ def test_rrt_connect_checks_a_goal_tree_point_in_the_round_that_scores_the_next_
 
 
 def test_threshold_margin_sets_the_default_checks_and_a_bad_margin_is_refused():
-    """Null thresholds are H - threshold_margin for every layer below the top: rrt's H - 0.5, rrt_connect's H - 0.9."""
+    """Null thresholds are H - threshold_margin for every layer below the top: rrt_fine's H - 0.5, rrt_connect's H - 0.9."""
     env, agent, _ = _world("far_door")  # H = 5, 3 layers
     ctx = PlanningContext(agent, goal_valid=env.is_free)
     assert make_planner(_planner_cfg("rrt_fine").planner).setup(ctx).thresholds == [4.5, 4.5]

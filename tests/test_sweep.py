@@ -124,7 +124,7 @@ def test_launcher_configs_compose_and_build(config, launcher):
 def test_experiment_recipes_compose():
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         c = compose("evaluate", overrides=["+experiment=eval_rrt_threshold_interp"], return_hydra_config=True)
-        assert c.planner.name == "rrt" and c.episodes == 50
+        assert (c.planner.label, c.planner.node_layer, c.episodes) == ("rrt_fine", 1, 50)  # layer 1 interpolates
         assert c.hydra.sweeper.params["planner.thresholds"] == "2.0,3.0,4.0,4.5"
         c = compose("evaluate", overrides=["+experiment=eval_paper_comparison"], return_hydra_config=True)
         assert c.hydra.sweeper.params["planner"] == "vanilla,rrt,prm"

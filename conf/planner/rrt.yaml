@@ -15,7 +15,8 @@ interp_dist: null       # the node layer's subgoal is moved to at most this far 
                         # the tree node; null: no cap (the straight line to a part of the way cuts wall corners: with
                         # 2.0 layer 1's plans on a spiral maze were approximate 2 times in 3)
 interp_frac: null       # ... and to at most this part of the way (the seed's code: 0.333); null: no cap
-scale_threshold: true   # layer 0's threshold scaled by the interpolated fraction (ours; the seed's code: false)
+scale_threshold: true   # the threshold of the layer below the node layer scaled by the interpolated fraction (ours; the seed's
+                        # code: false)
 interp_retries: 0       # ours: on rejection retry at half the distance, this many times (0: the paper)
 n_steps: 10             # N: expansion steps per layer and call
 node_layer: -1          # the layer whose (interpolated) subgoals join the tree, checked by the layer below, which then walks
@@ -23,17 +24,19 @@ node_layer: -1          # the layer whose (interpolated) subgoals join the tree,
                         # 1: the paper, planner=rrt_fine)
 max_nodes: 20_000
 smooth: false           # shortcut the found path with smooth_layer's reachability check (paper section VII)
-smooth_layer: 0         # the layer whose check shortcuts, and that then executes the waypoints (0 .. the top; -1: the top)
-execute_layer: null     # the layer that executes the waypoints (with the layers below); null: smooth_layer if smooth, else 0
+smooth_layer: null      # the layer whose check shortcuts, and that then executes the waypoints (0 .. the top; -1: the top;
+                        # null: the layer below node_layer, whose check the tree's edges passed)
+execute_layer: null     # the layer that executes the waypoints (with the layers below); null: smooth_layer if smooth, else
+                        # the layer below node_layer (never lower: its hops are what that layer's check passed)
 waypoint_steps: null    # primitive steps per waypoint unless execute.waypoint_steps is set; null: H ** (layer + 1)
 smooth_threshold: null  # the shortcut's check -Q < this; null: smooth_layer's threshold (H - 0.5 for the top layer)
-rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance
+rewire: false           # RRT*-style best parent and rewiring, by layer 0's distance (needs node_layer 1: planner=rrt_fine)
 ensemble_reduce: min    # critic ensemble: min (pessimistic) or mean; q0.9 (agent.critic=distributional): the 0.9-quantile of the actions to go
 tie_tol: 0.3            # null: Algorithm 3's plain loop (the oldest of the nearest); nearest node: distances within this of the best are told apart by the layers below (0.3 helps trained agents a lot; 1e-4: the newest of exact ties)
-connect: true           # ours (the seed's code adds a target the layer below deems close): layer 1's goal joins the tree
-                        # directly when layer 0's check passes for it from the nearest node
+connect: true           # ours (the seed's code adds a target the layer below deems close): the node layer's goal joins the
+                        # tree directly when the check of the layer below passes for it from the nearest node
 block: true             # ours: a node whose attempt toward a goal added nothing is not picked for that goal again (a
-                        # deterministic policy repeats the rejected proposal), and layer 1 stops once its goal is in the tree
+                        # deterministic policy repeats the rejected proposal), and the node layer stops once its goal is in the tree
 support_radius: null    # ours: a tree node must lie within this (G's units) of where layer support_layer's replay buffer
                         # has been (the agent's own experience, no map); null: no such test
 support_layer: 0
