@@ -43,17 +43,22 @@ def test_the_shipped_rrt_configs_plan_exactly_on_held_out_mazes(maze, name):
     by the check of the layer that walks them (layer 0; layer 1 for rrt)."""
     env, agent, (starts, goals) = _world(maze)
     planner = make_planner(_planner_cfg(name).planner).setup(PlanningContext(agent, goal_valid=env.is_free))
-    thr = agent.H - 0.5
     for s, g in zip(starts, goals):
-        plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(0))
-        assert plan.status is Status.EXACT, (maze, s.tolist(), g.tolist(), plan.stats)
-        assert plan.layer == (1 if name == "rrt" else 0)
-        pts = torch.cat([s[None], plan.waypoints])
-        assert bool(env.is_free(pts).all())
-        d = LearnedDistance(agent)(plan.layer, pts[:-1], pts[1:])
-        assert bool((d[:-1] < thr).all()), (maze, d)  # the last hop: a node within the goal's threshold
+        plan = _exact_walkable_plan(planner, env, agent, s, g, 0, layer=1 if name == "rrt" else 0)
         if name == "rrt":
             assert plan.stats.iterations <= 5  # the top layer's hops: a few iterations
+
+
+def _exact_walkable_plan(planner, env, agent, s, g, seed: int, layer: int):
+    """``planner``'s plan from s to g (300 iterations, ``seed``): exact, walked by ``layer``, its waypoints in free
+    space, each hop within that layer's check (-Q < H - 0.5; the last hop: a node within the goal's threshold)."""
+    plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(seed))
+    assert plan.status is Status.EXACT and plan.layer == layer, (s.tolist(), g.tolist(), plan.status, plan.layer, plan.stats)
+    pts = torch.cat([s[None], plan.waypoints])
+    assert bool(env.is_free(pts).all())
+    d = LearnedDistance(agent)(layer, agent.spaces.f_goal_to_state(pts[:-1]), agent.to_layer_goal(layer, pts[1:]))
+    assert bool((d[:-1] < agent.H - 0.5).all()), (s.tolist(), g.tolist(), d)
+    return plan
 
 
 def test_planner_rrt_plans_the_55x55_four_rooms_in_a_few_top_layer_hops():
@@ -66,15 +71,8 @@ def test_planner_rrt_plans_the_55x55_four_rooms_in_a_few_top_layer_hops():
     agent = OracleAgent(env, 3, 7, buffer_states=0)
     planner = make_planner(_planner_cfg("rrt").planner).setup(PlanningContext(agent, goal_valid=env.is_free))
     starts, goals = cross_room_pairs(env.sample_start, env.sample_free, env.room_of, 30, 2024)
-    iterations = []
-    for k, (s, g) in enumerate(zip(starts, goals)):
-        plan = planner.solve(s, g, budget=Budget(max_time=None, max_iterations=300), rng=torch.Generator().manual_seed(k))
-        assert plan.status is Status.EXACT and plan.layer == 1, (k, plan.status, plan.layer)
-        pts = torch.cat([s[None], plan.waypoints])
-        assert bool(env.is_free(pts).all())
-        d = LearnedDistance(agent)(1, agent.spaces.f_goal_to_state(pts[:-1]), agent.to_layer_goal(1, pts[1:]))
-        assert bool((d[:-1] < agent.H - 0.5).all()), (k, d)
-        iterations.append(plan.stats.iterations)
+    iterations = [_exact_walkable_plan(planner, env, agent, s, g, k, layer=1).stats.iterations
+                  for k, (s, g) in enumerate(zip(starts, goals))]
     assert max(iterations) <= 5, iterations
 
 
