@@ -326,7 +326,9 @@ class Trainer:
         now = time.perf_counter()
         self.wall_time += now - self._t_last
         metrics.update({"perf/env_steps_per_s": new_steps / max(now - self._t_last, 1e-9),
-                        "perf/collect_steps_per_s": new_steps / max(t_collect, 1e-9),
+                        # the seconds this process waited for the batch: all of its collection with a sync
+                        # collector, only what the worker had left with an async one (which collects during updates)
+                        "perf/collect_wait_s": t_collect,
                         "perf/wall_time": self.wall_time})
         for la in self.agent.layers:
             metrics[f"layer{la.index}/buffer"] = len(la.buffer)

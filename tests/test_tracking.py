@@ -19,7 +19,7 @@ def test_mlflow_run_has_params_metrics_and_checkpoints_and_resumes(conf_dir, tmp
     assert run.info.status == "FINISHED"
     assert client.get_experiment(run.info.experiment_id).name == "four_rooms"
     assert run.data.params["layers"] == "2" and run.data.params["agent.H"] == "5"
-    for m in ("test/success", "layer0/critic_loss", "layer1/q_mean", "perf/env_steps_per_s", "perf/wall_time"):
+    for m in ("test/success", "layer0/critic_loss", "layer1/q_mean", "perf/env_steps_per_s", "perf/collect_wait_s", "perf/wall_time"):
         assert m in run.data.metrics, m
     assert len(client.get_metric_history(res.run_id, "test/success")) >= 2
     arts = {a.path for a in client.list_artifacts(res.run_id, "checkpoints")}
