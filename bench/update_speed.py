@@ -37,7 +37,7 @@ from hac.training import layer_updates  # a batch's updates of one layer, as the
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_VARIANTS = ("agent.n_critics=1", "agent.n_critics=2", "agent.n_critics=2 agent.batch_size=256",
-                    "agent.n_critics=2 agent.policy_delay=2")
+                    "agent.n_critics=2 agent.policy_delay=2", "agent.n_critics=2 agent.update_dtype=bfloat16")
 
 
 def random_transitions(layer, state_dim: int, n: int, gen: torch.Generator) -> TensorDict:

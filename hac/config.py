@@ -11,7 +11,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from envs.maze_rows import check_rows
 from envs.registry import ENVS, KIND, PAIRS
 from hac.errors import ConfigError
-from hac.loss import ALGOS, CRITICS
+from hac.loss import ALGOS, CRITICS, UPDATE_DTYPES
 
 AGENT_KINDS = ("hac", "oracle")  # what ``agent.kind`` may name (``analysis.evaluate_run.AGENT_KINDS`` builds each)
 STRATEGIES = ("future", "final", "final_future")  # hindsight goals (``hac.transitions.HindsightGoals``)
@@ -157,6 +157,8 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     freqs = list(a.fourier_freqs)
     _require(all(isinstance(f, (int, float)) and f > 0 for f in freqs),
              f"agent.fourier_freqs must be a list of positive numbers (or []), got {freqs!r}")
+    ud = a.get("update_dtype", "float32")
+    _require(ud in UPDATE_DTYPES, f"agent.update_dtype must be one of {', '.join(UPDATE_DTYPES)} (the matmuls of an update), got {ud!r}")
     _require(a.actor_reg >= 0, f"agent.actor_reg must be >= 0, got {a.actor_reg!r}")
     x = a.exploration
     _require(_is_number(x.lambda_test) and 0 <= x.lambda_test <= 1,

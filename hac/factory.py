@@ -56,7 +56,7 @@ def agent_spec(cfg: DictConfig) -> AgentSpec:
         relative_subgoals=bool(a.relative_subgoals), relative_inputs=bool(a.get("relative_inputs", False)),
         fourier_freqs=tuple(a.fourier_freqs), exploration=Exploration(_per_layer(x.random_prob), _per_layer(x.noise), x.lambda_test,
                                                                      bool(x.get("in_reach", False))),
-        device=str(cfg.device))
+        device=str(cfg.device), update_dtype=str(a.get("update_dtype", "float32")))
 
 
 def _per_layer(v):

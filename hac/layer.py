@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 
@@ -12,7 +13,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from envs.keys import TRANSITION_KEYS
 from envs.spaces import Box
-from hac.loss import LossConfig, actor_loss, critic_loss, noise_shapes, validate
+from hac.loss import UPDATE_DTYPES, LossConfig, actor_loss, critic_loss, noise_shapes, validate
 from hac.networks import Actor, BoundedCritic, CategoricalCritic
 
 
@@ -56,9 +57,13 @@ class HACLayer(nn.Module):
         relative: tuple | None = None,
         alpha_init: float = 0.1,
         lr_alpha: float | None = None,
+        update_dtype: str = "float32",
     ):
         super().__init__()
         validate(loss)
+        if update_dtype not in UPDATE_DTYPES:
+            raise ValueError(f"agent.update_dtype must be one of {', '.join(UPDATE_DTYPES)}, got {update_dtype!r}")
+        self.update_dtype = update_dtype
         self.index, self.H, self.loss_cfg = index, H, loss
         self.goal_box, self.action_box = goal_box, action_box
         sac = loss.algo == "sac"
@@ -178,7 +183,9 @@ class HACLayer(nn.Module):
             batch = self.buffer.sample(self.batch_size)
         self.n_updates += 1
         actor_step = self.n_updates % self.policy_delay == 0
-        out = self(batch, self.draw_noise(batch), actor_step)
+        noise = self.draw_noise(batch)
+        with self.autocast():
+            out = self(batch, noise, actor_step)
         loss = out["critic_loss"] + out["actor_loss"] if actor_step else out["critic_loss"]
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -191,6 +198,14 @@ class HACLayer(nn.Module):
         if hasattr(self, "log_alpha"):
             stats["alpha"] = self.log_alpha.detach().exp()[0]
         return stats
+
+    def autocast(self):
+        """The context the update's forward pass runs in: with ``update_dtype`` "bfloat16", ``torch.autocast``
+        on the layer's device (matmuls in bfloat16, accumulated in float32; the networks hand float32 on,
+        ``EnsembleMLP``), else none. The backward pass runs outside it, as autocast wants."""
+        if self.update_dtype == "float32":
+            return contextlib.nullcontext()
+        return torch.autocast(self.actor.a_c.device.type, dtype=torch.bfloat16)
 
     @torch.no_grad()
     def _polyak(self) -> None:

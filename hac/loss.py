@@ -17,6 +17,7 @@ from envs import keys
 
 ALGOS = ("ddpg", "td3", "sac")
 CRITICS = ("sigmoid", "distributional")
+UPDATE_DTYPES = ("float32", "bfloat16")  # the matmuls of an update (HACLayer.autocast)
 
 
 class LossConfig(NamedTuple):

@@ -97,6 +97,7 @@ class EnsembleMLP(nn.Module):
                 h = torch.relu(h)
         if member is not None:
             n = 1
+        h = h.float()  # under autocast (agent.update_dtype=bfloat16) the matmuls give bfloat16: what follows stays float32
         return h.reshape(n, *batch, h.shape[-1]) if L is None else h.reshape(L, n, *batch, h.shape[-1])
 
 

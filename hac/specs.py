@@ -41,6 +41,7 @@ class AgentSpec:
     fourier_freqs: tuple[float, ...] = ()
     exploration: Exploration = field(default_factory=Exploration)
     device: str = "cpu"
+    update_dtype: str = "float32"
 
     def build(self, spaces, seed: int) -> HACAgent:
         """The agent, its layers' replay-sampling and TD3-noise streams seeded from ``seed``."""
@@ -58,6 +59,7 @@ class AgentSpec:
                 reach=spaces.subgoal_reach(H**i) if (i > 0 and self.relative_subgoals) else None,
                 f_state_to_action=spaces.f_state_to_subgoal, fourier_freqs=tuple(self.fourier_freqs),
                 relative=_relative_inputs(spaces, i, k, H) if self.relative_inputs else None,
+                update_dtype=self.update_dtype,
             ))
         return HACAgent(layers, spaces, H)
 

@@ -72,7 +72,7 @@ def can_stack(layers: list[HACLayer]) -> bool:
             and same(lambda la: [tuple(w.shape) for w in la.critic.net.weights])
             and same(lambda la: tuple(la.action_box.center.shape))  # f_{S->V}(s) and A alike (relative_action)
             and same(lambda la: (la.actor.features.freqs.tolist(), la.critic.features.freqs.tolist()))
-            and same(lambda la: (la.H, la.loss_cfg, la.target_tau is None, la.policy_delay, la.batch_size)))
+            and same(lambda la: (la.H, la.loss_cfg, la.target_tau is None, la.policy_delay, la.batch_size, la.update_dtype)))
 
 
 class StackedUpdate:
@@ -121,7 +121,8 @@ class StackedUpdate:
         actor_step = first.n_updates % first.policy_delay == 0
         noise = first.draw_noise(batch)  # layer 0's stream for all
         state = {**self._stacked_params(), **self.buffers}
-        out = self._swap(state, lambda: self.template(batch, noise, actor_step))
+        with first.autocast():
+            out = self._swap(state, lambda: self.template(batch, noise, actor_step))
         loss = out["critic_loss"].sum() + out["actor_loss"].sum() if actor_step else out["critic_loss"].sum()
         for p in self.params:
             p.grad = None  # what zero_grad(set_to_none=True) does, without walking the modules again

@@ -58,6 +58,7 @@ TRAIN = [  # overrides, what the message must say
     (["agent.algo=sacc"], "agent.algo must be one of"),
     (["agent.critic=quantile"], "agent.critic must be one of"),
     (["agent.critic=distributional"], "set agent.actor_objective=q"),
+    (["agent.update_dtype=float16"], "agent.update_dtype must be one of float32, bfloat16"),
     (["agent=sac", "agent.alpha_init=0"], "agent.alpha_init must be a number > 0"),
     (["agent=sac", "agent.alpha_init=null"], "agent.alpha_init must be a number > 0"),
     (["agent=sac", "agent.target_entropy=high"], "agent.target_entropy must be null"),
