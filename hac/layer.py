@@ -63,6 +63,8 @@ class HACLayer(nn.Module):
         validate(loss)
         if update_dtype not in UPDATE_DTYPES:
             raise ValueError(f"agent.update_dtype must be one of {', '.join(UPDATE_DTYPES)}, got {update_dtype!r}")
+        if update_dtype == "bfloat16" and torch.device(device).type == "cuda" and not torch.cuda.is_bf16_supported():
+            raise ValueError("agent.update_dtype=bfloat16: this GPU has no bfloat16 support; use agent.update_dtype=float32")
         self.update_dtype = update_dtype
         self.index, self.H, self.loss_cfg = index, H, loss
         self.goal_box, self.action_box = goal_box, action_box
@@ -202,7 +204,8 @@ class HACLayer(nn.Module):
     def autocast(self):
         """The context the update's forward pass runs in: with ``update_dtype`` "bfloat16", ``torch.autocast``
         on the layer's device (matmuls in bfloat16, accumulated in float32; the networks hand float32 on,
-        ``EnsembleMLP``), else none. The backward pass runs outside it, as autocast wants."""
+        ``EnsembleMLP``), else none. The target networks' matmuls (for ``Q(s', g, pi(s', g))``) run in it
+        too; the Bellman target's arithmetic is float32. The backward pass runs outside it, as autocast wants."""
         if self.update_dtype == "float32":
             return contextlib.nullcontext()
         return torch.autocast(self.actor.a_c.device.type, dtype=torch.bfloat16)

@@ -33,12 +33,28 @@ def _batch(n=256, seed=1):
 
 
 def _grads(layer, batch):
-    """The losses and the gradient of their sum, as ``HACLayer.update`` computes them (no step)."""
+    """The losses and each network's gradient of their sum, as ``HACLayer.update`` computes them (no step)."""
     with layer.autocast():
         out = layer(batch, layer.draw_noise(batch), True)
     layer.optimizer.zero_grad(set_to_none=True)
     (out["critic_loss"] + out["actor_loss"]).backward()
-    return out, torch.cat([p.grad.reshape(-1) for p in layer.parameters() if p.grad is not None])
+    return out, {net: torch.cat([p.grad.reshape(-1) for p in getattr(layer, net).parameters() if p.grad is not None])
+                 for net in ("actor", "critic")}
+
+
+def _autocast_seen(layers) -> list[bool]:
+    """Whether autocast was on at each call of the layers' networks from now on (forward hooks); each
+    call must hand float32 on, autocast or not."""
+    seen = []
+
+    def hook(m, i, o):
+        assert o.dtype == torch.float32, o.dtype
+        seen.append(torch.is_autocast_enabled("cpu"))
+
+    for la in layers:
+        for net in (la.actor.net, la.critic.net):
+            net.register_forward_hook(hook)
+    return seen
 
 
 @pytest.mark.parametrize("algo, critic, objective", [("ddpg", "sigmoid", "logit"), ("td3", "distributional", "q"),
@@ -50,15 +66,21 @@ def test_a_bfloat16_update_is_the_float32_one_to_bfloat16_s_precision_and_not_bi
         la.noise_generator = torch.Generator().manual_seed(3)
     batch = _batch()
     (o32, g32), (o16, g16) = _grads(f32, batch), _grads(b16, batch)
+    # measured here: losses within 1.4e-4 relative, each network's gradient at 1 - cos <= 3e-5
     for name in ("critic_loss", "actor_loss"):
         assert o16[name].dtype == torch.float32
-        assert torch.isclose(o16[name], o32[name], rtol=3e-2, atol=1e-3), (name, o16[name], o32[name])
+        assert torch.isclose(o16[name], o32[name], rtol=2e-3), (name, o16[name], o32[name])
     assert o16["q"].dtype == torch.float32 and o16["y"].dtype == torch.float32
-    assert not torch.equal(g16, g32)  # the matmuls really ran in bfloat16
-    cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0)
-    assert cos > 0.99, cos
+    for net in ("actor", "critic"):
+        assert not torch.equal(g16[net], g32[net]), net  # the matmuls really ran in bfloat16
+        cos = torch.nn.functional.cosine_similarity(g16[net], g32[net], dim=0)
+        assert cos > 0.999, (net, cos)
+    # HACLayer.update itself runs the forward pass under autocast (and only with bfloat16), the backward outside
+    seen16, seen32 = _autocast_seen([b16]), _autocast_seen([f32])
+    s16, s32 = b16.update(batch), f32.update(batch)
+    assert seen16 and all(seen16) and seen32 and not any(seen32)
+    assert not torch.equal(s16["critic_loss"], s32["critic_loss"])
     # the weights, the optimiser and acting stay float32: the same weights act bit for bit alike
-    b16.update(batch)
     assert all(p.dtype == torch.float32 for p in b16.parameters())
     assert all(v.dtype == torch.float32 for st in b16.optimizer.state.values() for v in st.values() if v.is_floating_point())
     f32.load_state_dict(b16.state_dict())
@@ -67,18 +89,19 @@ def test_a_bfloat16_update_is_the_float32_one_to_bfloat16_s_precision_and_not_bi
     assert torch.equal(b16.Q(s, g, b16.pi(s, g)), f32.Q(s, g, f32.pi(s, g)))
 
 
-def test_the_stacked_update_runs_in_bfloat16_too_and_matches_the_per_layer_one():
-    ref, stk = _layers("bfloat16"), _layers("bfloat16")
-    f32 = _layers("float32")
+def test_the_stacked_update_runs_under_autocast_with_bfloat16_and_matches_the_per_layer_one():
+    ref, stk, f32 = _layers("bfloat16"), _layers("bfloat16"), _layers("float32")
     assert can_stack(stk) and not can_stack([f32[0], stk[1], stk[2]])  # one dtype for all stacked layers
     stacked, stacked32 = StackedUpdate(stk), StackedUpdate(f32)
+    seen16, seen32 = _autocast_seen([stacked.template]), _autocast_seen([stacked32.template])
     batches = [_batch(seed=i) for i in range(3)]
     got, got32 = stacked.step(batches), stacked32.step(batches)
+    assert seen16 and all(seen16) and seen32 and not any(seen32)
     want = [la.update(b) for la, b in zip(ref, batches)]
     for i, w in enumerate(want):
-        assert torch.isclose(got["critic_loss"][i], w["critic_loss"], rtol=1e-2, atol=1e-4)
-        assert torch.isclose(got["critic_loss"][i], got32["critic_loss"][i], rtol=3e-2, atol=1e-3)
-    assert not torch.equal(got["critic_loss"], got32["critic_loss"])
+        for name in ("critic_loss", "actor_loss"):
+            assert torch.isclose(got[name][i], w[name], rtol=2e-3), name
+            assert torch.isclose(got[name][i], got32[name][i], rtol=2e-3), name
 
 
 def test_a_bad_update_dtype_is_refused():
