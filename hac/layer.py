@@ -204,8 +204,8 @@ class HACLayer(nn.Module):
     def autocast(self):
         """The context the update's forward pass runs in: with ``update_dtype`` "bfloat16", ``torch.autocast``
         on the layer's device (matmuls in bfloat16, accumulated in float32; the networks hand float32 on,
-        ``EnsembleMLP``), else none. The target networks' matmuls (for ``Q(s', g, pi(s', g))``) run in it
-        too; the Bellman target's arithmetic is float32. The backward pass runs outside it, as autocast wants."""
+        ``EnsembleMLP``), else none. The Bellman target, target networks and all, leaves it (``hac.loss.critic_loss``):
+        float32 as without it. The backward pass runs outside it, as autocast wants."""
         if self.update_dtype == "float32":
             return contextlib.nullcontext()
         return torch.autocast(self.actor.a_c.device.type, dtype=torch.bfloat16)

@@ -103,7 +103,7 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
     s, g, a = batch[keys.T_STATE], batch[keys.T_GOAL], batch[keys.T_ACTION]
     s2 = batch[keys.T_NEXT_STATE]
     dist = cfg.critic == "distributional"
-    with torch.no_grad():
+    with torch.no_grad(), torch.autocast(s2.device.type, enabled=False):  # the target in float32 (update_dtype=bfloat16)
         logp2 = None
         if cfg.algo == "sac":
             a2, logp2, _ = target_actor.sample(s2, g, _need(noise, "target", "sac"))

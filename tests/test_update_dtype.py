@@ -66,11 +66,12 @@ def test_a_bfloat16_update_is_the_float32_one_to_bfloat16_s_precision_and_not_bi
         la.noise_generator = torch.Generator().manual_seed(3)
     batch = _batch()
     (o32, g32), (o16, g16) = _grads(f32, batch), _grads(b16, batch)
-    # measured here: losses within 1.4e-4 relative, each network's gradient at 1 - cos <= 3e-5
+    # measured here (float32 targets): losses within 1.4e-4 relative, each network's gradient at 1 - cos <= 3e-5
     for name in ("critic_loss", "actor_loss"):
         assert o16[name].dtype == torch.float32
         assert torch.isclose(o16[name], o32[name], rtol=2e-3), (name, o16[name], o32[name])
-    assert o16["q"].dtype == torch.float32 and o16["y"].dtype == torch.float32
+    assert o16["q"].dtype == torch.float32
+    assert torch.equal(o16["y"], o32["y"])  # the Bellman target, target networks and all, is float32's bit for bit
     for net in ("actor", "critic"):
         assert not torch.equal(g16[net], g32[net]), net  # the matmuls really ran in bfloat16
         cos = torch.nn.functional.cosine_similarity(g16[net], g32[net], dim=0)
@@ -78,7 +79,7 @@ def test_a_bfloat16_update_is_the_float32_one_to_bfloat16_s_precision_and_not_bi
     # HACLayer.update itself runs the forward pass under autocast (and only with bfloat16), the backward outside
     seen16, seen32 = _autocast_seen([b16]), _autocast_seen([f32])
     s16, s32 = b16.update(batch), f32.update(batch)
-    assert seen16 and all(seen16) and seen32 and not any(seen32)
+    assert any(seen16) and seen32 and not any(seen32)  # (a target computation leaves autocast: SAC's online actor)
     assert not torch.equal(s16["critic_loss"], s32["critic_loss"])
     # the weights, the optimiser and acting stay float32: the same weights act bit for bit alike
     assert all(p.dtype == torch.float32 for p in b16.parameters())
@@ -96,7 +97,7 @@ def test_the_stacked_update_runs_under_autocast_with_bfloat16_and_matches_the_pe
     seen16, seen32 = _autocast_seen([stacked.template]), _autocast_seen([stacked32.template])
     batches = [_batch(seed=i) for i in range(3)]
     got, got32 = stacked.step(batches), stacked32.step(batches)
-    assert seen16 and all(seen16) and seen32 and not any(seen32)
+    assert any(seen16) and seen32 and not any(seen32)  # (a target computation leaves autocast: SAC's online actor)
     want = [la.update(b) for la, b in zip(ref, batches)]
     for i, w in enumerate(want):
         for name in ("critic_loss", "actor_loss"):
