@@ -165,7 +165,7 @@ def test_evaluation_input(files, overrides, message, tmp_path, capsys):
 
 
 def test_the_catalogue_is_long_enough():
-    assert (len(TRAIN), len(EVALUATE)) == (51, 33)  # the README's count
+    assert (len(TRAIN), len(EVALUATE)) == (52, 33)  # the README's count
 
 
 @pytest.mark.parametrize("script, args, message", [
