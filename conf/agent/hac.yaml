@@ -16,7 +16,8 @@ policy_delay: 1
 batch_size: 128      # FourRooms, 16 envs x 300 updates: 90% test success at 52k-76k env steps with 128, 88k-108k with 64
 buffer_size: 1_000_000
 update_dtype: float32   # bfloat16: the updates' matmuls in bfloat16 (torch.autocast; weights, optimiser and acting stay
-                        # float32), for CPUs with avx512_bf16 / AMX and GPUs; see the README's ant wall-time section
+                        # float32; the Bellman target too), for CPUs with avx512_bf16 / AMX and GPUs; ant seed 0: 49 min
+                        # to 1M against 69, best .84 against .92 (README, the ant's wall-time section); off until measured more
 actor_reg: 0.05      # squared pre-tanh penalty on the actor (keeps it off tanh saturation)
 relative_inputs: false    # also feed each layer the goal's (x, y) relative to the state's (translation-invariant skills)
 relative_subgoals: true  # layer i proposes f_{S->V}(s) +- what H^i primitive steps can reach
