@@ -138,6 +138,7 @@ class Trainer:
         self.curve: list[CurvePoint] = []
         self._next_eval, self._next_ckpt = 0, schedule.checkpoint_every
         self._resume_rng: dict[str, torch.Tensor] | None = None
+        self._resume_tests: list[tuple[int, dict]] = []  # test runs a checkpoint left out: run again at resume
         self._success, self._t_last = float("nan"), 0.0
         self._stacked: StackedUpdate | None = None  # built at the first stacked update
         self._pool: ThreadPoolExecutor | None = None  # schedule.update_threads > 1: built at the first update
@@ -158,6 +159,9 @@ class Trainer:
             "rng": rng_state(self.generators),
             "config": self.config,
             "run_id": self.tracker.run_id,
+            # test runs submitted but not back yet (async evaluator): a resume runs them again, so a stop
+            # between a test's start and its result loses no curve point
+            "pending_tests": [(step, weights) for step, weights in self._tested.items()],
         }
         if self.schedule.save_buffers:
             state["buffers"] = [la.buffer_state() for la in layers]
@@ -175,6 +179,7 @@ class Trainer:
         self.tracker.restore_metric("test/success", [(p.env_steps, p.success) for p in self.curve])
         set_rng_state(self.generators, state["rng"])
         self._resume_rng = state["rng"]  # again once the collector is built (building it draws)
+        self._resume_tests = list(state.get("pending_tests", []))  # (checkpoints before them hold none)
         for la, buf in zip(self.agent.layers, state.get("buffers", [])):
             la.load_buffer_state(buf)  # this gives the buffer a new generator, from its saved state:
             if la.generator is not None and buf.get("_rng") is not None:  # sample from ours again (the one
@@ -311,9 +316,30 @@ class Trainer:
             set_rng_state(self.generators, self._resume_rng)  # streams: as they were at the checkpoint
             self._resume_rng = None
         self.wall_time += time.perf_counter() - t_start
+        if self._resume_tests:
+            self._timed(self._rerun_pending_tests)
         self._timed(lambda: self._evaluate(self._success))
         self._t_last = time.perf_counter()
         return collection
+
+    def _rerun_pending_tests(self) -> float:
+        """The test runs the checkpoint left pending, with the weights they were submitted with (in
+        their order, before any new one): queued again on the evaluator, or run here when inline."""
+        pending, self._resume_tests, success = self._resume_tests, [], self._success
+        for step, weights in pending:
+            if self.evaluator is not None:
+                self._tested[step] = weights
+                self.evaluator.submit(step, weights)
+                continue
+            now = {k: v.detach().clone() for k, v in self.agent.state_dict().items()}
+            self.agent.load_state_dict(weights)
+            try:
+                t = self.tests
+                res = run_test_episodes(self.policy, t.env, t.starts, t.goals, t.episode_limit, 0)
+            finally:
+                self.agent.load_state_dict(now)
+            success = self._record(step, res, weights)
+        return success
 
     def _timed(self, test) -> None:
         """Run ``test`` (a test-run step) and count its time as training time."""

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDictBase
 
 from analysis.train_run import build_trainer, train_from_config
-from hac.checkpoint import load_checkpoint
+from hac.checkpoint import load_checkpoint, save_checkpoint
 from hac.errors import ConfigError
 
 POINT = ["debug=ci", "layers=2", "train.num_envs=4", "train.learning_starts=200", "train.eval_every=500",
@@ -93,6 +93,48 @@ def test_async_resume_restores_everything_saved(conf_dir, tmp_path):
     for key in ("agent", "optim", "counters", "curve", "rng", "buffers"):
         assert_same(saved[key], now[key], key)
     assert trainer.agent.layers[0].buffer._rng is trainer.agent.layers[0].generator  # sampling uses the restored stream
+
+
+@pytest.mark.parametrize("evaluator", ["async", "inline"])
+def test_a_test_run_pending_at_the_checkpoint_is_run_again_at_resume(conf_dir, tmp_path, monkeypatch, evaluator):
+    """A stop between a test run's start and its result (the async evaluator's result comes a batch or two
+    later) must not lose that curve point: the checkpoint keeps the submitted weights and the resume tests
+    those weights again, before anything new, in the point's place, and trains on as if it had not."""
+    import hac.training
+    from hac.evaluator import AsyncEvaluator
+
+    base = [*POINT, "train.evaluator=async", "train.total_steps=1000"]
+    first = train_from_config(_cfg(conf_dir, base), tmp_path / "a")
+    saved = load_checkpoint(first.last_checkpoint)
+    assert saved["pending_tests"] == []  # a run that ends waits for its test runs
+    step, _, success = saved["curve"][-1]
+    trainer = build_trainer(_cfg(conf_dir, base, [f"train.evaluator={evaluator}"]), tmp_path / "b")
+    try:
+        untrained = {k: v.clone() for k, v in trainer.agent.state_dict().items()}
+        trainer._tested[7] = {"w": torch.ones(1)}
+        assert_same(trainer.state()["pending_tests"], [(7, {"w": torch.ones(1)})])  # what a checkpoint saves
+    finally:
+        if trainer.evaluator is not None:
+            trainer.evaluator.close()
+    # as if the run had stopped with that test out: the point not in the curve, its weights pending; the
+    # checkpoint's own weights other ones (untrained), so a test of the wrong weights shows
+    cut = {**saved, "agent": untrained, "curve": saved["curve"][:-1]}
+    plain, pending = save_checkpoint(cut, tmp_path / "plain.pt"), save_checkpoint({**cut, "pending_tests": [(step, saved["agent"])]},
+                                                                                   tmp_path / "pending.pt")
+    tested = []  # (tag, weights) of each test run started
+    submit, run = AsyncEvaluator.submit, hac.training.run_test_episodes
+    monkeypatch.setattr(AsyncEvaluator, "submit", lambda self, tag, w: (tested.append((tag, w)), submit(self, tag, w))[1])
+    monkeypatch.setattr(hac.training, "run_test_episodes", lambda policy, *a: (
+        tested.append((None, {k: v.clone() for k, v in policy.agent.state_dict().items()})), run(policy, *a))[1])
+    more = [f"train.evaluator={evaluator}", "train.collector=sync", "train.total_steps=1100"]
+    res = train_from_config(_cfg(conf_dir, base, [*more, f"train.resume={pending}"]), tmp_path / "c")
+    assert [p.env_steps for p in res.curve][:len(saved["curve"])] == [p[0] for p in saved["curve"]]  # back, in place
+    assert res.curve[len(saved["curve"]) - 1].success == success
+    assert tested and tested[0][0] in (step, None)
+    assert_same(tested[0][1], saved["agent"], "the weights tested again")
+    # the re-run changes nothing else: the run ends as the same resume without a pending test does
+    ref = train_from_config(_cfg(conf_dir, base, [*more, f"train.resume={plain}"]), tmp_path / "d")
+    assert_same(load_checkpoint(ref.last_checkpoint)["agent"], load_checkpoint(res.last_checkpoint)["agent"], "agent")
 
 
 @pytest.mark.parametrize("algo", ["hac", "td3", "sac"])  # DDPG draws no noise in its update; TD3 and SAC do
