@@ -26,13 +26,14 @@ from omegaconf import OmegaConf  # noqa: E402
 from analysis.qmap_probe import checkpoint_rank_correlations  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
+from hac.evaluator import reached  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 
 
 def first_reach(curve, level):
     for p in curve:
-        if p.success >= level:
+        if reached(p.success, level):
             return {"wall_time": round(p.wall_time, 2), "env_steps": p.env_steps}
     return None
 

@@ -20,6 +20,18 @@ class EvalResult(NamedTuple):
                                         # None: the env has no failures
 
 
+def success_rate(success: torch.Tensor) -> float:
+    """The share of ``success`` (bools) that is true, exactly: 45 of 50 is 0.9 (a float32 mean gives
+    0.89999998, which a ``>= 0.9`` reads as not there)."""
+    return int(success.sum()) / max(success.numel(), 1)
+
+
+def reached(rate: float, level: float) -> bool:
+    """``rate >= level``, for a test success that may be float32-rounded (curves saved before
+    ``success_rate``: 45 of 50 stored as 0.89999998)."""
+    return rate >= level - 1e-6
+
+
 def make_test_pairs(sample_pairs, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``n`` seeded (start, goal) pairs in G, ``(n, dim G), (n, dim G)``, drawn by the env's
     ``sample_pairs(n, generator)`` (the point maze: both uniform over free space)."""
@@ -58,7 +70,7 @@ def run_test_episodes(policy: HierarchicalPolicy, env, starts: torch.Tensor, goa
             if bool(done.all()):
                 break
             td = step_mdp(td)
-        return EvalResult(float(success.float().mean()), success.cpu(), steps.cpu(),
+        return EvalResult(success_rate(success), success.cpu(), steps.cpu(),
                           torch.stack(states) if record else None, None if failed is None else failed.cpu())
     finally:
         policy.explore = was_exploring

@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 
 from hac.agent import HACAgent
 from hac.checkpoint import rng_state, save_checkpoint, set_rng_state
-from hac.evaluator import run_test_episodes
+from hac.evaluator import reached, run_test_episodes
 from hac.policy import HierarchicalPolicy
 from hac.stacked import StackedUpdate, can_stack
 from hac.transitions import HindsightGoals, layer_transitions
@@ -372,7 +372,7 @@ class Trainer:
     def _done(self) -> bool:
         sc = self.schedule
         return (self.env_steps >= sc.total_steps
-                or (sc.stop_success is not None and self._success >= sc.stop_success)
+                or (sc.stop_success is not None and reached(self._success, sc.stop_success))
                 or (sc.max_wall_time is not None and self.wall_time >= sc.max_wall_time))
 
     def _close(self, collection: Collection | None, status: str) -> Path:

@@ -4,7 +4,7 @@ kind: hac            # trained (a checkpoint); agent=oracle: the exact analytic 
 H: 5                 # actions per layer window
 algo: ddpg           # ddpg | td3 | sac (agent=td3, agent=sac: their usual companions)
 critic: sigmoid      # sigmoid: Q = -H sigmoid(z); distributional: a categorical over the 0..H actions to go (needs actor_objective=q)
-n_critics: 2         # critic ensemble size (mean of 2: FourRooms 90% at 52k-72k env steps, against 56k-88k with 1)
+n_critics: 2         # critic ensemble size (mean of 2: FourRooms 90% at 52k-72k env steps, against 48k-88k with 1)
 hidden: 64
 depth: 3
 fourier_freqs: []    # e.g. [1, 2, 4]: add sin/cos(pi f x) of the normalised inputs (hurt on FourRooms)
