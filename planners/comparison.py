@@ -85,6 +85,6 @@ def summarize(ex: Execution, geodesic: torch.Tensor, buckets: list[float]) -> di
     for a, b in zip(buckets[:-1], buckets[1:]):
         m = (geodesic >= a) & (geodesic < b)
         by.append({"from": a, "to": b, "episodes": int(m.sum()),
-                   "success_rate": float(succ[m].float().mean()) if bool(m.any()) else None})
+                   "success_rate": int(succ[m].sum()) / int(m.sum()) if bool(m.any()) else None})  # exact
     out["success_by_distance"] = by
     return out
