@@ -161,7 +161,8 @@ class Trainer:
             "run_id": self.tracker.run_id,
             # test runs submitted but not back yet (async evaluator): a resume runs them again, so a stop
             # between a test's start and its result loses no curve point
-            "pending_tests": [(step, weights) for step, weights in self._tested.items()],
+            # (those of the resume itself too, until each is queued again or recorded)
+            "pending_tests": list({**dict(self._resume_tests), **self._tested}.items()),  # once each, in order
         }
         if self.schedule.save_buffers:
             state["buffers"] = [la.buffer_state() for la in layers]
@@ -223,9 +224,9 @@ class Trainer:
         self.tracker.log_metrics(metrics, step)
         if self.viz is not None:
             self.viz.on_eval(step, self.agent, self.tracker, res.success_rate, res, self.tests.goals)
-        if res.success_rate > self.best_success:
+        if not reached(self.best_success, res.success_rate):  # better, not a tie with a float32-rounded best saved before
             self.best_success = res.success_rate
-            state = self.state()
+            state = {**self.state(), "pending_tests": []}  # (for evaluation: its own weights only)
             if weights is not None:
                 state["agent"] = weights
             self.tracker.flush()
@@ -325,11 +326,13 @@ class Trainer:
     def _rerun_pending_tests(self) -> float:
         """The test runs the checkpoint left pending, with the weights they were submitted with (in
         their order, before any new one): queued again on the evaluator, or run here when inline."""
-        pending, self._resume_tests, success = self._resume_tests, [], self._success
-        for step, weights in pending:
+        success = self._success
+        while self._resume_tests:  # each leaves the list once queued or recorded: a stop before keeps it
+            step, weights = self._resume_tests[0]
             if self.evaluator is not None:
-                self._tested[step] = weights
                 self.evaluator.submit(step, weights)
+                self._tested[step] = weights
+                self._resume_tests.pop(0)
                 continue
             now = {k: v.detach().clone() for k, v in self.agent.state_dict().items()}
             self.agent.load_state_dict(weights)
@@ -338,6 +341,7 @@ class Trainer:
                 res = run_test_episodes(self.policy, t.env, t.starts, t.goals, t.episode_limit, 0)
             finally:
                 self.agent.load_state_dict(now)
+            self._resume_tests.pop(0)
             success = self._record(step, res, weights)
         return success
 

@@ -117,8 +117,9 @@ def test_a_test_run_pending_at_the_checkpoint_is_run_again_at_resume(conf_dir, t
         if trainer.evaluator is not None:
             trainer.evaluator.close()
     # as if the run had stopped with that test out: the point not in the curve, its weights pending; the
-    # checkpoint's own weights other ones (untrained), so a test of the wrong weights shows
-    cut = {**saved, "agent": untrained, "curve": saved["curve"][:-1]}
+    # checkpoint's own weights other ones (untrained), so a test of the wrong weights shows; its best below the
+    # point's, so the point's weights must become best.pt
+    cut = {**saved, "agent": untrained, "curve": saved["curve"][:-1], "counters": {**saved["counters"], "best_success": -1.0}}
     plain, pending = save_checkpoint(cut, tmp_path / "plain.pt"), save_checkpoint({**cut, "pending_tests": [(step, saved["agent"])]},
                                                                                    tmp_path / "pending.pt")
     tested = []  # (tag, weights) of each test run started
@@ -127,14 +128,25 @@ def test_a_test_run_pending_at_the_checkpoint_is_run_again_at_resume(conf_dir, t
     monkeypatch.setattr(hac.training, "run_test_episodes", lambda policy, *a: (
         tested.append((None, {k: v.clone() for k, v in policy.agent.state_dict().items()})), run(policy, *a))[1])
     more = [f"train.evaluator={evaluator}", "train.collector=sync", "train.total_steps=1100"]
+    waiting = build_trainer(_cfg(conf_dir, base, [*more, f"train.resume={pending}"]), tmp_path / "w")
+    try:  # a stop before the re-run is queued (the collector's start can take a while) keeps it pending
+        assert_same(waiting.state()["pending_tests"], [(step, saved["agent"])])
+    finally:
+        if waiting.evaluator is not None:
+            waiting.evaluator.close()
     res = train_from_config(_cfg(conf_dir, base, [*more, f"train.resume={pending}"]), tmp_path / "c")
     assert [p.env_steps for p in res.curve][:len(saved["curve"])] == [p[0] for p in saved["curve"]]  # back, in place
     assert res.curve[len(saved["curve"]) - 1].success == success
     assert tested and tested[0][0] in (step, None)
     assert_same(tested[0][1], saved["agent"], "the weights tested again")
+    best = load_checkpoint(tmp_path / "c" / "checkpoints" / "best.pt")
+    assert_same(best["agent"], saved["agent"], "best.pt")
+    assert best["pending_tests"] == []
     # the re-run changes nothing else: the run ends as the same resume without a pending test does
     ref = train_from_config(_cfg(conf_dir, base, [*more, f"train.resume={plain}"]), tmp_path / "d")
-    assert_same(load_checkpoint(ref.last_checkpoint)["agent"], load_checkpoint(res.last_checkpoint)["agent"], "agent")
+    a, b = load_checkpoint(ref.last_checkpoint), load_checkpoint(res.last_checkpoint)
+    for key in ("agent", "optim", "rng"):
+        assert_same(a[key], b[key], key)
 
 
 @pytest.mark.parametrize("algo", ["hac", "td3", "sac"])  # DDPG draws no noise in its update; TD3 and SAC do

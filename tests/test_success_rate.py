@@ -39,7 +39,7 @@ def test_test_episodes_report_45_of_50_as_exactly_0_9(conf_dir):
     assert int(res.success.sum()) == 45 and res.success_rate == 0.9
 
 
-def test_a_run_stops_at_a_test_success_of_exactly_its_stop_success(conf_dir, tmp_path):
+def test_a_run_stops_at_exactly_its_stop_success_and_a_tie_is_no_new_best(conf_dir, tmp_path):
     from analysis.train_run import build_trainer
 
     with initialize_config_dir(conf_dir, version_base="1.3"):
@@ -49,6 +49,16 @@ def test_a_run_stops_at_a_test_success_of_exactly_its_stop_success(conf_dir, tmp
         for rate, stops in [(0.88, False), (0.9, True), (float(torch.tensor(0.9)), True), (0.92, True)]:
             trainer._success = rate
             assert trainer._done() == stops, rate
+        # a best saved float32-rounded (0.89999998) is not beaten by an exact 0.9: best.pt keeps its weights
+        from hac.evaluator import EvalResult
+
+        best = tmp_path / "checkpoints" / "best.pt"
+        nine = torch.arange(10) < 9
+        trainer.best_success = float(torch.tensor(0.9))
+        trainer._record(0, EvalResult(0.9, nine, torch.full((10,), 5)), None)
+        assert not best.exists() and trainer.best_success < 0.9
+        trainer._record(1, EvalResult(0.92, nine, torch.full((10,), 5)), None)
+        assert best.exists() and trainer.best_success == 0.92
     finally:
         if trainer.evaluator is not None:
             trainer.evaluator.close()
