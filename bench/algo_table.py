@@ -20,25 +20,21 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hac.evaluator import reached  # noqa: E402
+from hac.evaluator import first_reach  # noqa: E402
 
 LEVELS = ("50%", "80%", "90%")
 
 
-def first_reach(run: dict) -> dict:
+def run_first_reach(run: dict) -> dict:
     """The run's env steps / wall time first at each level, from its curve where it has one (read with
     ``hac.evaluator.reached``: the files written before it missed a float32-rounded 0.9)."""
     if not run.get("curve"):
         return run["first_reach"]
-    out = {}
-    for lv in LEVELS:
-        hit = next((p for p in run["curve"] if reached(p["success"], int(lv[:-1]) / 100)), None)
-        out[lv] = None if hit is None else {"wall_time": round(hit["wall_time"], 2), "env_steps": hit["env_steps"]}
-    return out
+    return first_reach([(p["env_steps"], p["wall_time"], p["success"]) for p in run["curve"]], [int(lv[:-1]) / 100 for lv in LEVELS])
 
 
 def row(name: str, report: dict) -> dict:
-    runs = [{**r, "first_reach": first_reach(r)} for r in report["runs"]]
+    runs = [{**r, "first_reach": run_first_reach(r)} for r in report["runs"]]
     out = {"variant": name, "overrides": report["overrides"], "seeds": [r["seed"] for r in runs],
            "env_steps_per_s": round(statistics.median(r["env_steps_per_s"] for r in runs), 1)}
     for lv in LEVELS:

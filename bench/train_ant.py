@@ -31,7 +31,7 @@ from analysis.qmap_probe import checkpoint_rank_correlations  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.checkpoint import load_checkpoint  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
-from hac.evaluator import make_test_pairs, reached, run_test_episodes  # noqa: E402
+from hac.evaluator import first_reach, make_test_pairs, run_test_episodes  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
 
@@ -39,10 +39,7 @@ LEVELS = (0.5, 0.8, 0.9)
 def report(state: dict, overrides: list[str]) -> dict:
     curve = [{"env_steps": s, "wall_time": round(w, 1), "success": x} for s, w, x in state["curve"]]
     c = state["counters"]
-    first = {}
-    for lv in LEVELS:
-        hit = next((p for p in curve if reached(p["success"], lv)), None)
-        first[f"{int(lv * 100)}%"] = None if hit is None else {"wall_time": hit["wall_time"], "env_steps": hit["env_steps"]}
+    first = first_reach([(p["env_steps"], p["wall_time"], p["success"]) for p in curve], LEVELS)
     cfg = state["config"]
     return {
         "overrides": overrides, "seed": cfg["seed"],

@@ -26,16 +26,9 @@ from omegaconf import OmegaConf  # noqa: E402
 from analysis.qmap_probe import checkpoint_rank_correlations  # noqa: E402
 from analysis.train_run import train_from_config  # noqa: E402
 from hac.config import register_resolvers  # noqa: E402
-from hac.evaluator import reached  # noqa: E402
+from hac.evaluator import first_reach  # noqa: E402
 
 LEVELS = (0.5, 0.8, 0.9)
-
-
-def first_reach(curve, level):
-    for p in curve:
-        if reached(p.success, level):
-            return {"wall_time": round(p.wall_time, 2), "env_steps": p.env_steps}
-    return None
 
 
 def main() -> None:
@@ -59,7 +52,7 @@ def main() -> None:
             "wall_time": round(res.wall_time, 2),
             "env_steps_per_s": round(res.env_steps / max(res.wall_time, 1e-9), 1),
             "best_success": res.best_success,
-            "first_reach": {f"{int(lv * 100)}%": first_reach(res.curve, lv) for lv in LEVELS},
+            "first_reach": first_reach(res.curve, LEVELS),
             "qmap_rank_corr": corr,
             "curve": [{"env_steps": p.env_steps, "wall_time": round(p.wall_time, 2), "success": p.success}
                       for p in res.curve],

@@ -32,6 +32,17 @@ def reached(rate: float, level: float) -> bool:
     return rate >= level - 1e-6
 
 
+def first_reach(curve, levels=(0.5, 0.8, 0.9)) -> dict[str, dict | None]:
+    """Per level (keyed ``"90%"``), the env steps and wall time of the first point of ``curve`` whose
+    test success ``reached`` it, or None: ``curve`` holds ``(env_steps, wall_time, success)`` triples
+    (``hac.training.CurvePoint``s)."""
+    out = {}
+    for lv in levels:
+        hit = next((p for p in curve if reached(p[2], lv)), None)
+        out[f"{round(lv * 100)}%"] = None if hit is None else {"wall_time": round(hit[1], 2), "env_steps": hit[0]}
+    return out
+
+
 def make_test_pairs(sample_pairs, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``n`` seeded (start, goal) pairs in G, ``(n, dim G), (n, dim G)``, drawn by the env's
     ``sample_pairs(n, generator)`` (the point maze: both uniform over free space)."""

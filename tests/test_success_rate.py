@@ -5,7 +5,7 @@
 import torch
 from hydra import compose, initialize_config_dir
 
-from hac.evaluator import make_test_pairs, reached, run_test_episodes, success_rate
+from hac.evaluator import first_reach, make_test_pairs, reached, run_test_episodes, success_rate
 from hac.factory import make_agent, make_env, make_policy
 from hac.specs import with_policy_state
 
@@ -22,6 +22,17 @@ def test_reached_reads_a_float32_rounded_rate_as_its_level_and_nothing_below():
     assert reached(float(torch.tensor(0.9)), 0.9) and float(torch.tensor(0.9)) < 0.9  # curves saved before
     assert not reached(0.88, 0.9) and not reached(0.8999, 0.9)
     assert reached(1.0, 0.9) and reached(0.5, 0.5)
+
+
+def test_first_reach_is_the_first_point_at_each_level_float32_rounded_or_not():
+    from hac.training import CurvePoint
+
+    curve = [CurvePoint(4000, 1.234, 0.2), CurvePoint(8000, 2.5, 0.84), CurvePoint(12000, 3.0, 0.8),
+             CurvePoint(16000, 4.0, float(torch.tensor(0.9))), CurvePoint(20000, 5.0, 0.96)]
+    assert first_reach(curve) == {"50%": {"wall_time": 2.5, "env_steps": 8000}, "80%": {"wall_time": 2.5, "env_steps": 8000},
+                                  "90%": {"wall_time": 4.0, "env_steps": 16000}}
+    assert first_reach(curve, (0.1, 0.97)) == {"10%": {"wall_time": 1.23, "env_steps": 4000}, "97%": None}
+    assert first_reach([], (0.5,)) == {"50%": None}
 
 
 def test_test_episodes_report_45_of_50_as_exactly_0_9(conf_dir):
