@@ -25,7 +25,7 @@ from envs import keys
 from envs.grid_maze import wall_rectangles
 from hac.checkpoint import load_checkpoint
 from hac.config import register_resolvers
-from hac.evaluator import make_test_pairs
+from hac.evaluator import make_test_pairs, success_rate
 from hac.factory import acting_spec, evaluator_setup
 
 
@@ -90,8 +90,8 @@ def summarise(rec: dict[str, torch.Tensor]) -> dict:
                 "wall_under_1m": round(float((rec["wall"][mask] < 1.0).float().mean()), 3)}
 
     before = {f"last_{k}": stats(alive & (t > rec["last"][None] - k) & rec["failed"][None]) for k in (3, 10)}
-    return {"pairs": int(len(rec["last"])), "success": round(float(rec["success"].float().mean()), 3),
-            "failed": round(float(rec["failed"].float().mean()), 3), "not_failed_steps": stats(calm),
+    return {"pairs": int(len(rec["last"])), "success": success_rate(rec["success"]),
+            "failed": success_rate(rec["failed"]), "not_failed_steps": stats(calm),
             "before_failure": before, "failure_steps": sorted(int(x) for x in rec["last"][rec["failed"]])}
 
 
