@@ -26,6 +26,8 @@ train:
   updates_per_batch: 300     # with 2 critics (above): 80% test success at 0.71M / 0.60M env steps, 90% at 0.91M / 0.71M on seeds
                             # 0 / 1 (seed 2: best .72); twice the updates of the 150 the num_envs comment was measured with, so
                             # about half the env steps/s (243 against 394-583): the trainer bounds the wall time
+                            # 450 rescues seed 2 (80% at 0.81M, 90% at 1.21M) but costs seeds 0 / 1 (no 90% by 1.5M; seed 1 no 80%
+                            # by 1M), at 105 env steps/s (bench/results/algo_table_ant_four_rooms_updates.json): 300 stays
   eval_every: 100_000
   eval_episodes: 50
   checkpoint_every: 50_000
