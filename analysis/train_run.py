@@ -68,6 +68,11 @@ def _rounded_budget(total: int, frames_per_batch: int) -> None:
               "train.num_envs x steps per batch); give a multiple to train exactly that long", file=sys.stderr, flush=True)
 
 
+def _lr_decay(d) -> tuple[int, int, float] | None:
+    """``train.lr_decay`` (null or ``[start, end, factor]``, checked by ``validate``) as ``Schedule`` takes it."""
+    return None if d is None else (int(d[0]), int(d[1]), float(d[2]))
+
+
 def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
     """The trainer of ``cfg``, with ``train.resume``'s checkpoint loaded (nothing has run yet; its
     tracker run and evaluator process are open: ``run()`` closes them)."""
@@ -115,7 +120,7 @@ def build_trainer(cfg: DictConfig, out_dir: str | Path) -> Trainer:
         schedule = Schedule(total_steps=t.total_steps, learning_starts=t.learning_starts, updates_per_batch=updates_per_layer(cfg),
                             eval_every=t.eval_every, checkpoint_every=t.checkpoint_every, stop_success=t.stop_success,
                             max_wall_time=t.max_wall_time, stacked_updates=t.stacked_updates, save_buffers=t.save_buffers,
-                            update_threads=int(t.get("update_threads", 1)))
+                            update_threads=int(t.get("update_threads", 1)), lr_decay=_lr_decay(t.get("lr_decay")))
         tests = TestRuns(with_policy_state(eval_env_base, policy), starts, goals, limit, evaluator)
         trainer = Trainer(
             agent=agent, policy=policy, make_collector=make_collector_factory(cfg, env, policy, frames_per_batch),

@@ -37,6 +37,8 @@ train:
   update_threads: 1          # layers updated one by one (not stacked, e.g. the ant's): this many Python threads update
                              # different layers at once, the same results bit for bit; on 2 cores no gain in a run (the
                              # physics shares the cores: bench/results/train_speed_ant_threads.json, the README's ant section)
+  lr_decay: null             # [start, end, factor]: every layer's learning rates fall linearly from their set value at start env
+                             # steps to factor x it at end, then stay (e.g. [500000,1500000,0.1]); null: constant
   eval_every: 4_000          # env steps between test runs
   evaluator: async           # async: test runs in another process while training goes on; inline: here, between batches (with sync: bit-reproducible)
   eval_episodes: 50          # fixed, seeded (start, goal) pairs

@@ -200,6 +200,11 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     _require(isinstance(t.stacked_updates, bool), f"train.stacked_updates must be true or false, got {t.stacked_updates!r}")
     n = t.get("update_threads", 1)
     _require(_is_int(n) and n >= 1, f"train.update_threads must be an integer >= 1, got {n!r}")
+    d = t.get("lr_decay")
+    _require(d is None or (isinstance(d, ListConfig) and len(d) == 3 and _is_int(d[0]) and _is_int(d[1]) and _is_number(d[2])
+                           and 0 <= d[0] < d[1] and 0 < d[2] <= 1),
+             f"train.lr_decay must be null or [start, end, factor] with 0 <= start < end env steps and factor in (0, 1] "
+             f"(e.g. [500000,1500000,0.1]), got {d!r}")
     _require(cfg.logger.backend in ("mlflow", "none"), f"logger.backend must be mlflow or none, got {cfg.logger.backend!r}")
 
 

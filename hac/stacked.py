@@ -102,7 +102,7 @@ class StackedUpdate:
                     self.online += list(net.parameters())
                     self.targets += list(target.parameters())
         self._swap = _Swap(self.template, self.names + list(self.buffers))
-        self._joint, self._joint_ident = None, None
+        self._joint, self._joint_ident, self._joint_lrs = None, None, None
 
     def _stacked_params(self) -> dict[str, torch.Tensor]:
         return {n: torch.cat(ps) for n, ps in zip(self.names, self._own)}  # (k * n, ...): see EnsembleMLP
@@ -143,11 +143,12 @@ class StackedUpdate:
         hyperparameters (2 groups, actors and critics, when the layers share learning rates), so a
         step is 2 fused kernels instead of 2 per layer. Each parameter's state is the very dict its
         layer's optimiser holds, so checkpoints keep working per layer; rebuilt whenever a layer's
-        optimiser got new state or groups (``load_state_dict``)."""
+        optimiser got new state or groups (``load_state_dict``) or new learning rates."""
         opts = [la.optimizer for la in self.layers]
         ident = [o.state for o in opts] + [g for o in opts for g in o.param_groups]
+        lrs = [g["lr"] for o in opts for g in o.param_groups]  # a schedule's new rates (train.lr_decay) rebuild it too
         old = self._joint_ident
-        if old is None or len(old) != len(ident) or any(a is not b for a, b in zip(old, ident)):
+        if old is None or len(old) != len(ident) or any(a is not b for a, b in zip(old, ident)) or lrs != self._joint_lrs:
             groups: dict[tuple, list] = {}
             for o in opts:
                 for g in o.param_groups:
@@ -158,5 +159,5 @@ class StackedUpdate:
                 for g in o.param_groups:
                     for p in g["params"]:
                         joint.state[p] = o.state[p]  # shared: Adam fills these dicts in place
-            self._joint, self._joint_ident = joint, ident
+            self._joint, self._joint_ident, self._joint_lrs = joint, ident, lrs
         return self._joint

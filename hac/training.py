@@ -90,10 +90,25 @@ class Schedule:
     stacked_updates: bool = True
     save_buffers: bool = False
     update_threads: int = 1
+    lr_decay: tuple[int, int, float] | None = None
 
     def __post_init__(self):
         if self.update_threads < 1:
             raise ValueError(f"train.update_threads must be >= 1, got {self.update_threads}")
+        if self.lr_decay is not None:
+            start, end, factor = self.lr_decay
+            if not (0 <= start < end and 0 < factor <= 1):
+                raise ValueError(f"train.lr_decay must be [start, end, factor] with 0 <= start < end env steps and factor in (0, 1], "
+                                 f"got {list(self.lr_decay)}")
+
+    def lr_factor(self, env_steps: int) -> float:
+        """``lr_decay`` ``(start, end, factor)``: every learning rate is its configured value times 1 until
+        ``start`` env steps, then falls linearly to ``factor`` times it at ``end`` and stays there (1 without)."""
+        if self.lr_decay is None:
+            return 1.0
+        start, end, factor = self.lr_decay
+        frac = min(max((env_steps - start) / (end - start), 0.0), 1.0)
+        return 1.0 + (factor - 1.0) * frac
 
 
 @dataclass
@@ -112,6 +127,15 @@ class TestRuns:
     goals: torch.Tensor
     episode_limit: int
     evaluator: Any = None
+
+
+def scale_learning_rates(layers, factor: float) -> None:
+    """Set every optimiser group's learning rate to ``factor`` times the one it was built with (kept in
+    the group as ``initial_lr``, torch's own scheduler key, so it travels in checkpoints and a resumed run
+    scales the same base)."""
+    for la in layers:
+        for g in la.optimizer.param_groups:
+            g["lr"] = g.setdefault("initial_lr", g["lr"]) * factor
 
 
 class Trainer:
@@ -235,6 +259,8 @@ class Trainer:
 
     def _update(self) -> dict[str, float]:
         layers, per_layer = list(self.agent.layers), self.schedule.updates_per_batch
+        if self.schedule.lr_decay is not None:
+            scale_learning_rates(layers, self.schedule.lr_factor(self.env_steps))
         counts = set(per_layer)
         if (self.schedule.stacked_updates and len(counts) == 1 and can_stack(layers)
                 and all(len(la.buffer) >= la.batch_size for la in layers)):

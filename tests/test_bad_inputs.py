@@ -54,6 +54,8 @@ TRAIN = [  # overrides, what the message must say
     (["env=ant", "layers=2", "env.subgoal_height=[0.8,0.3]"], "subgoal_height must be"),
     (["env.resize_factor=0"], "env.resize_factor must be an integer >= 1"),
     (["agent.H=0"], "agent.H must be an integer >= 1"),
+    (["train.lr_decay=[1000,500,0.1]"], "train.lr_decay must be null or [start, end, factor] with 0 <= start < end"),
+    (["train.lr_decay=0.1"], "train.lr_decay must be null or [start, end, factor]"),
     (["agent=oracle"], "agent=oracle is not trained: it is for evaluate.py"),
     (["agent.algo=sacc"], "agent.algo must be one of"),
     (["agent.critic=quantile"], "agent.critic must be one of"),
@@ -165,7 +167,7 @@ def test_evaluation_input(files, overrides, message, tmp_path, capsys):
 
 
 def test_the_catalogue_is_long_enough():
-    assert (len(TRAIN), len(EVALUATE)) == (52, 33)  # the README's count
+    assert (len(TRAIN), len(EVALUATE)) == (54, 33)  # the README's count
 
 
 @pytest.mark.parametrize("script, args, message", [

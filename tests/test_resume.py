@@ -21,7 +21,8 @@ POINT = ["debug=ci", "layers=2", "train.num_envs=4", "train.learning_starts=200"
 ANT = ["env=ant", "layers=3", "debug=ci", "train.num_envs=4", "env.max_steps=50", "train.steps_per_batch=50",
        "train.learning_starts=100", "train.eval_every=200", "train.eval_episodes=2", "train.checkpoint_every=200",
        "agent.batch_size=32"]
-CASES = {"four_rooms": (POINT, 1000, 1300), "four_rooms_td3": ([*POINT, "agent=td3"], 1000, 1300), "ant": (ANT, 200, 400)}
+CASES = {"four_rooms": (POINT, 1000, 1300), "four_rooms_td3": ([*POINT, "agent=td3"], 1000, 1300), "ant": (ANT, 200, 400),
+         "four_rooms_lr_decay": ([*POINT, "train.lr_decay=[200,1200,0.25]"], 1000, 1300)}  # resumes mid-decay
 
 
 def _cfg(conf_dir, base, extra=()):

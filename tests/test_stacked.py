@@ -189,3 +189,23 @@ def test_sample_batches_draws_n_uniform_batches_from_the_buffer_in_one_go():
     assert not torch.equal(layer(4).sample_batches(4)[keys.T_REWARD], b[keys.T_REWARD])
     counts = torch.bincount(layer(5).sample_batches(2000)[keys.T_REWARD].long().reshape(-1), minlength=50).float()
     assert bool((counts > 0.8 * counts.mean()).all() and (counts < 1.2 * counts.mean()).all())  # 320 a row on average
+
+
+def test_a_learning_rate_schedule_reaches_the_stacked_update():
+    """``train.lr_decay`` sets each layer's rates between batches (``scale_learning_rates``); the stacked pass
+    steps its own joint Adam, which must take them up: stacked and per-layer updates agree at each new rate."""
+    from hac.training import scale_learning_rates
+
+    a = _agent()
+    b = copy.deepcopy(a)
+    up = StackedUpdate(list(b.layers))
+    for j, factor in enumerate((1.0, 0.5, 0.1, 0.1)):
+        scale_learning_rates(list(a.layers), factor)
+        scale_learning_rates(list(b.layers), factor)
+        bt = _batches(3, seed=j)
+        for la, x in zip(a.layers, bt):
+            la.update(x)
+        up.step(bt)
+        for p, q in zip(a.parameters(), b.parameters()):
+            assert torch.allclose(p, q, atol=1e-6)
+    assert [g["lr"] for la in b.layers for g in la.optimizer.param_groups] == pytest.approx([1e-4] * 6)  # 0.1 x the built 1e-3
