@@ -11,7 +11,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from envs.maze_rows import check_rows
 from envs.registry import ENVS, KIND, PAIRS
 from hac.errors import ConfigError
-from hac.loss import ALGOS, CRITICS, UPDATE_DTYPES
+from hac.loss import ALGOS, CRITIC_LOSSES, CRITICS, UPDATE_DTYPES
 
 AGENT_KINDS = ("hac", "oracle")  # what ``agent.kind`` may name (``analysis.evaluate_run.AGENT_KINDS`` builds each)
 STRATEGIES = ("future", "final", "final_future")  # hindsight goals (``hac.transitions.HindsightGoals``)
@@ -143,6 +143,10 @@ def _check_agent_and_training(cfg: DictConfig) -> None:
     _require(a.actor_objective in ("q", "logit"), f"agent.actor_objective must be q or logit, got {a.actor_objective!r}")
     critic = a.get("critic", "sigmoid")
     _require(critic in CRITICS, f"agent.critic must be one of {CRITICS}, got {critic!r}")
+    closs = a.get("critic_loss", "mse")
+    _require(closs in CRITIC_LOSSES, f"agent.critic_loss must be one of {CRITIC_LOSSES}, got {closs!r}")
+    _require(critic != "distributional" or closs == "mse",
+             "agent.critic_loss applies to the sigmoid critic (agent.critic=distributional has its own cross-entropy): drop it")
     _require(critic != "distributional" or a.actor_objective == "q",
              "agent.critic=distributional has no sigmoid logit to descend: set agent.actor_objective=q")
     ai, la, te = a.get("alpha_init", 0.1), a.get("lr_alpha"), a.get("target_entropy")

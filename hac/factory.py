@@ -49,7 +49,8 @@ def agent_spec(cfg: DictConfig) -> AgentSpec:
     return AgentSpec(
         layers=int(cfg.layers), H=int(a.H),
         loss=LossConfig(gamma=a.gamma, algo=a.algo, actor_reg=a.actor_reg, actor_objective=a.actor_objective,
-                        critic=str(a.get("critic", "sigmoid")), target_entropy=a.get("target_entropy")),
+                        critic=str(a.get("critic", "sigmoid")), target_entropy=a.get("target_entropy"),
+                        critic_loss=str(a.get("critic_loss", "mse"))),
         n_critics=a.n_critics, hidden=a.hidden, depth=a.depth, lr_actor=a.lr_actor, lr_critic=a.lr_critic,
         lr_alpha=a.get("lr_alpha"), alpha_init=float(a.get("alpha_init", 0.1)),
         target_tau=a.target_tau, policy_delay=a.policy_delay, buffer_size=a.buffer_size, batch_size=a.batch_size,

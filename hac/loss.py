@@ -12,11 +12,13 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 
 from envs import keys
 
 ALGOS = ("ddpg", "td3", "sac")
 CRITICS = ("sigmoid", "distributional")
+CRITIC_LOSSES = ("mse", "bce")
 UPDATE_DTYPES = ("float32", "bfloat16")  # the matmuls of an update (HACLayer.autocast)
 
 
@@ -34,6 +36,10 @@ class LossConfig(NamedTuple):
     # is flat, and a top-layer actor stuck at a corner of the subgoal bounds never leaves it.
     actor_objective: str = "logit"
     critic: str = "sigmoid"  # "sigmoid" | "distributional"
+    # the sigmoid critic's regression: "mse": (Q - y)^2 (the original); "bce": cross-entropy of sigmoid(z) = -Q / H against
+    # -y / H, whose gradient in z, sigmoid(z) + y / H, never vanishes: MSE's carries sigmoid'(z), so a logit driven far
+    # (the top layer's actor pushes it, actor_objective=logit) can no longer be pulled back by any target
+    critic_loss: str = "mse"
     # SAC: the entropy the temperature aims at; None: -2 dim(action) (FourRooms: 90% on 5 of 5 seeds at 72k-100k
     # env steps, where SAC's usual -dim(action) got to 0.68-0.88 by 150k, 2 seeds)
     target_entropy: float | None = None
@@ -45,6 +51,10 @@ def validate(cfg: LossConfig) -> None:
         raise ValueError(f"agent.algo must be one of {', '.join(ALGOS)}, got {cfg.algo!r}")
     if cfg.critic not in CRITICS:
         raise ValueError(f"agent.critic must be one of {', '.join(CRITICS)}, got {cfg.critic!r}")
+    if cfg.critic_loss not in CRITIC_LOSSES:
+        raise ValueError(f"agent.critic_loss must be one of {', '.join(CRITIC_LOSSES)}, got {cfg.critic_loss!r}")
+    if cfg.critic == "distributional" and cfg.critic_loss != "mse":
+        raise ValueError("agent.critic_loss applies to the sigmoid critic: agent.critic=distributional has its own cross-entropy")
     if cfg.actor_objective not in ("q", "logit"):
         raise ValueError(f"agent.actor_objective must be 'q' or 'logit', got {cfg.actor_objective!r}")
     if cfg.critic == "distributional" and cfg.actor_objective == "logit":
@@ -96,7 +106,8 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
     """The critic's TD loss summed over the ensemble; returns ``(loss, q (n, B), y (B,))``. With
     networks stacked over L layers (``hac.stacked``) every shape gains a leading L: the loss is ``(L,)``.
 
-    Sigmoid critic: mean squared error to ``y``. Distributional: cross-entropy to the shifted, clipped
+    Sigmoid critic: mean squared error to ``y`` (``critic_loss`` "bce": the cross-entropy of ``sigmoid(z)`` to
+    ``-y / H``, the same minimiser). Distributional: cross-entropy to the shifted, clipped
     next-state distribution (``categorical_target``); ``q`` and ``y`` are then expectations.
     ``noise``: the draws of ``noise_shapes``. SAC: ``target_actor`` is the online actor (SAC keeps no
     target actor) and ``log_alpha`` the temperature; the entropy bonus joins the target."""
@@ -136,6 +147,10 @@ def critic_loss(critic, target_critic, target_actor, batch, cfg: LossConfig, H: 
         logp = critic.log_probs(s, g, a)  # (n, B, H + 1)
         q = (logp.detach().exp() * critic.atoms).sum(-1)
         return -(target.unsqueeze(-3) * logp).sum(-1).mean(-1).sum(-1), q, y
+    if cfg.critic_loss == "bce":
+        z = critic.logits(s, g, a)
+        p = (-y / H).clamp(0.0, 1.0).unsqueeze(-2).expand_as(z)  # the target as sigmoid(z)'s share of -H
+        return F.binary_cross_entropy_with_logits(z, p, reduction="none").mean(-1).sum(-1), -H * torch.sigmoid(z.detach()), y
     q = critic(s, g, a)
     return ((q - y.unsqueeze(-2)) ** 2).mean(-1).sum(-1), q, y
 

@@ -107,8 +107,9 @@ class Schedule:
         if self.lr_decay is None:
             return 1.0
         start, end, factor = self.lr_decay
-        frac = min(max((env_steps - start) / (end - start), 0.0), 1.0)
-        return 1.0 + (factor - 1.0) * frac
+        if env_steps >= end:
+            return factor
+        return 1.0 + (factor - 1.0) * max((env_steps - start) / (end - start), 0.0)
 
 
 @dataclass
@@ -259,8 +260,8 @@ class Trainer:
 
     def _update(self) -> dict[str, float]:
         layers, per_layer = list(self.agent.layers), self.schedule.updates_per_batch
-        if self.schedule.lr_decay is not None:
-            scale_learning_rates(layers, self.schedule.lr_factor(self.env_steps))
+        scale_learning_rates(layers, self.schedule.lr_factor(self.env_steps))  # (1 without train.lr_decay: a resumed
+        # run that decayed and now has none goes back to its configured rates)
         counts = set(per_layer)
         if (self.schedule.stacked_updates and len(counts) == 1 and can_stack(layers)
                 and all(len(la.buffer) >= la.batch_size for la in layers)):

@@ -59,6 +59,9 @@ TRAIN = [  # overrides, what the message must say
     (["agent=oracle"], "agent=oracle is not trained: it is for evaluate.py"),
     (["agent.algo=sacc"], "agent.algo must be one of"),
     (["agent.critic=quantile"], "agent.critic must be one of"),
+    (["agent.critic_loss=huber"], "agent.critic_loss must be one of"),
+    (["agent.critic=distributional", "agent.actor_objective=q", "agent.critic_loss=bce"],
+     "agent.critic_loss applies to the sigmoid critic"),
     (["agent.critic=distributional"], "set agent.actor_objective=q"),
     (["agent.update_dtype=float16"], "agent.update_dtype must be one of float32, bfloat16"),
     (["agent=sac", "agent.alpha_init=0"], "agent.alpha_init must be a number > 0"),
@@ -167,7 +170,7 @@ def test_evaluation_input(files, overrides, message, tmp_path, capsys):
 
 
 def test_the_catalogue_is_long_enough():
-    assert (len(TRAIN), len(EVALUATE)) == (54, 33)  # the README's count
+    assert (len(TRAIN), len(EVALUATE)) == (56, 33)  # the README's count
 
 
 @pytest.mark.parametrize("script, args, message", [

@@ -213,12 +213,13 @@ def test_sac_acts_with_its_mean_at_test_time_and_samples_while_exploring():
     assert torch.equal(greedy, layer.pi(s, g))
 
 
-@pytest.mark.parametrize("algo, critic", [("sac", "sigmoid"), ("ddpg", "distributional"), ("sac", "distributional")])
-def test_new_layers_learn_a_terminal_reward_and_bootstrap_a_self_loop(algo, critic):
+@pytest.mark.parametrize("algo, critic, closs", [("sac", "sigmoid", "mse"), ("ddpg", "distributional", "mse"),
+                                                 ("sac", "distributional", "mse"), ("ddpg", "sigmoid", "bce")])
+def test_new_layers_learn_a_terminal_reward_and_bootstrap_a_self_loop(algo, critic, closs):
     """Terminal transitions with reward -1 (Q -> -1) and, toward a far goal, non-terminal self-loops
     with reward -1, whose fixed point -1 / (1 - gamma) = -50 the clip holds at -H (Q -> -5)."""
     sp = _spaces()
-    layer = HACLayer(0, sp.state, sp.goal, sp.action, H, LossConfig(algo=algo, critic=critic, actor_objective="q"),
+    layer = HACLayer(0, sp.state, sp.goal, sp.action, H, LossConfig(algo=algo, critic=critic, actor_objective="q", critic_loss=closs),
                      n_critics=2, target_tau=0.05, batch_size=128, buffer_size=1000, lr_critic=3e-3)
     n = 256
     s = torch.rand(n, 2) * 5
@@ -253,3 +254,64 @@ def test_a_distributional_layer_gives_planners_a_pessimistic_quantile_distance()
         plain.Q(s, s, s, reduce="q0.9")
     with pytest.raises(ValueError, match="mean, min or q<level>"):
         plain.Q(s, s, s, reduce="median")
+
+
+class _FixedLogits(torch.nn.Module):
+    """A sigmoid critic whose logits are given: ``Q = -H sigmoid(z)``."""
+
+    def __init__(self, z):
+        super().__init__()
+        self.z = torch.nn.Parameter(torch.as_tensor(z, dtype=torch.float32))
+
+    def logits(self, s, g, a, detach=False):
+        return self.z
+
+    def forward(self, s, g, a, detach=False):
+        return -H * torch.sigmoid(self.z)
+
+
+def test_the_bce_critic_loss_pulls_a_saturated_logit_back_where_the_mse_cannot():
+    """``agent.critic_loss=bce``: the cross-entropy of ``sigmoid(z)`` to ``p = -y / H``, so its gradient in z is
+    ``(sigmoid(z) - p) / B``, while MSE's carries ``sigmoid'(z)``: at z = -30 (the critic says 0 actions to go) and a
+    target of -H it is about -1 / B for BCE and ~0 for MSE. Both share the Bellman target and the minimiser."""
+    z = [[-30.0, 0.0, 2.0, math.log(0.2 / 0.8)]]  # (n = 1, B = 4)
+    b = TensorDict({keys.T_STATE: torch.zeros(4, 2), keys.T_GOAL: torch.zeros(4, 2), keys.T_ACTION: torch.zeros(4, 2),
+                    keys.T_NEXT_STATE: torch.zeros(4, 2), keys.T_REWARD: torch.tensor([-5.0, -1.0, 0.0, -1.0]),
+                    keys.T_DONE: torch.tensor([True, False, True, True])}, batch_size=[4])
+    target = _FixedLogits([[0.0, 0.0, 0.0, 0.0]])  # next Q -2.5 everywhere
+    out = {}
+    for closs in ("bce", "mse"):
+        critic = _FixedLogits(z)
+        loss, q, y = critic_loss(critic, target, lambda s2, g: s2, b, LossConfig(critic_loss=closs), H)
+        loss.backward()
+        out[closs] = (loss, q, y, critic.z.grad[0])
+    y = torch.tensor([-5.0, -1.0 + 0.98 * -2.5, 0.0, -1.0])
+    p = -y / H
+    assert torch.allclose(out["bce"][2], y) and torch.allclose(out["mse"][2], y)  # the same target
+    assert torch.allclose(out["bce"][1], out["mse"][1].detach())  # the same Q reported
+    sig = torch.sigmoid(torch.tensor(z[0]))
+    assert torch.allclose(out["bce"][3], (sig - p) / 4, atol=1e-6)
+    bce = -(p * torch.log(sig.clamp_min(1e-30)) + (1 - p) * torch.log1p(-sig)).mean()
+    assert torch.allclose(out["bce"][0], bce, atol=1e-5)
+    assert out["bce"][3][0] < -0.24 and abs(out["mse"][3][0]) < 1e-9  # the saturated logit: pulled back only by BCE
+    assert abs(out["bce"][3][3]) < 1e-6  # sigmoid(z) = p = 0.2: the minimiser
+
+
+def test_the_bce_loss_is_the_sigmoid_critic_s_only():
+    validate(LossConfig(critic_loss="bce"))
+    with pytest.raises(ValueError, match="agent.critic_loss must be one of mse, bce"):
+        validate(LossConfig(critic_loss="huber"))
+    with pytest.raises(ValueError, match="applies to the sigmoid critic"):
+        validate(LossConfig(critic="distributional", actor_objective="q", critic_loss="bce"))
+
+
+def test_the_config_s_critic_loss_reaches_every_layer(conf_dir):
+    from hydra import compose, initialize_config_dir
+
+    from hac.factory import agent_spec
+
+    for value in ("bce", "mse"):
+        with initialize_config_dir(conf_dir, version_base="1.3"):
+            cfg = compose("train", overrides=[f"agent.critic_loss={value}"])
+        agent = agent_spec(cfg).build(_spaces(), seed=0)
+        assert [la.loss_cfg.critic_loss for la in agent.layers] == [value] * 3

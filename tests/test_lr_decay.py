@@ -41,3 +41,15 @@ def test_a_run_trains_at_the_decayed_rates_and_keeps_the_built_ones(conf_dir, tm
         rates[name] = [(g["lr"], g.get("initial_lr")) for g in groups]
     assert rates["decay"] == [pytest.approx((5e-4, 2e-3)), pytest.approx((1e-3, 4e-3))] * 2  # actor, critic per layer
     assert [r for r, _ in rates["none"]] == [2e-3, 4e-3] * 2
+
+
+def test_a_decayed_run_resumed_without_the_decay_trains_at_its_configured_rates_again(conf_dir, tmp_path):
+    base = ["debug=ci", "layers=2", "train.num_envs=4", "train.learning_starts=200", "train.eval_every=100000",
+            "agent.batch_size=32", "agent.lr_actor=2e-3", "agent.lr_critic=4e-3"]
+    with initialize_config_dir(conf_dir, version_base="1.3"):
+        part = train_from_config(compose("train", overrides=[*base, "train.total_steps=1000", "train.lr_decay=[0,400,0.5]"]),
+                                 tmp_path / "part")
+        cfg = compose("train", overrides=[*base, "train.total_steps=1400", f"train.resume={part.last_checkpoint}"])
+    res = train_from_config(cfg, tmp_path / "resumed")
+    rates = [g["lr"] for la in load_checkpoint(res.last_checkpoint)["optim"] for g in la["optimizer"]["param_groups"]]
+    assert rates == [2e-3, 4e-3] * 2

@@ -14,10 +14,10 @@ from hac.loss import LossConfig, noise_shapes
 from hac.stacked import StackedUpdate, can_stack
 
 
-def _agent(objective="logit", n_critics=1, tau=0.005, relative=True, algo="ddpg", critic="sigmoid", policy_delay=1):
+def _agent(objective="logit", n_critics=1, tau=0.005, relative=True, algo="ddpg", critic="sigmoid", policy_delay=1, closs="mse"):
     sp = PointMazeEnv(num_envs=1, seed=0).spaces
     k, H = 3, 5
-    cfg = LossConfig(actor_reg=0.05, actor_objective=objective, algo=algo, critic=critic)
+    cfg = LossConfig(actor_reg=0.05, actor_objective=objective, algo=algo, critic=critic, critic_loss=closs)
     torch.manual_seed(0)
     layers = [HACLayer(i, sp.state, sp.goal if i == k - 1 else sp.subgoal, sp.action if i == 0 else sp.subgoal, H, cfg,
                        n_critics=n_critics, target_tau=tau, batch_size=32, buffer_size=1000, policy_delay=policy_delay,
@@ -44,9 +44,11 @@ def _batches(k, n=32, seed=1):
     ("logit", 2, 0.005, False, "ddpg", "sigmoid"), ("logit", 2, 0.005, True, "td3", "sigmoid"),
     ("q", 2, 0.005, True, "sac", "sigmoid"), ("q", 1, 0.005, False, "sac", "sigmoid"),
     ("q", 2, 0.005, True, "td3", "distributional"), ("q", 1, None, True, "ddpg", "distributional"),
-    ("q", 2, 0.005, True, "sac", "distributional")])
+    ("q", 2, 0.005, True, "sac", "distributional"), ("logit", 2, 0.005, True, "ddpg", "bce")])
 def test_stacked_update_equals_per_layer_updates(objective, n_critics, tau, relative, algo, critic):
-    a = _agent(objective, n_critics, tau, relative, algo, critic)
+    closs = "bce" if critic == "bce" else "mse"  # (a sigmoid critic with the cross-entropy loss)
+    critic = "sigmoid" if critic == "bce" else critic
+    a = _agent(objective, n_critics, tau, relative, algo, critic, closs=closs)
     b = copy.deepcopy(a)
     assert can_stack(list(b.layers))
     stacked = StackedUpdate(list(b.layers))

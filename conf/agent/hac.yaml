@@ -4,6 +4,8 @@ kind: hac            # trained (a checkpoint); agent=oracle: the exact analytic 
 H: 5                 # actions per layer window
 algo: ddpg           # ddpg | td3 | sac (agent=td3, agent=sac: their usual companions)
 critic: sigmoid      # sigmoid: Q = -H sigmoid(z); distributional: a categorical over the 0..H actions to go (needs actor_objective=q)
+critic_loss: mse     # the sigmoid critic's regression: mse (the original) | bce (cross-entropy of sigmoid(z) to -y / H: no
+                     # vanishing gradient where a logit saturates)
 n_critics: 2         # critic ensemble size (mean of 2: FourRooms 90% at 52k-72k env steps, against 48k-88k with 1)
 hidden: 64
 depth: 3
