@@ -201,6 +201,7 @@ def test_a_learning_rate_schedule_reaches_the_stacked_update():
     a = _agent()
     b = copy.deepcopy(a)
     up = StackedUpdate(list(b.layers))
+    joints = []
     for j, factor in enumerate((1.0, 0.5, 0.1, 0.1)):
         scale_learning_rates(list(a.layers), factor)
         scale_learning_rates(list(b.layers), factor)
@@ -208,6 +209,8 @@ def test_a_learning_rate_schedule_reaches_the_stacked_update():
         for la, x in zip(a.layers, bt):
             la.update(x)
         up.step(bt)
+        joints.append(up._joint)
         for p, q in zip(a.parameters(), b.parameters()):
             assert torch.allclose(p, q, atol=1e-6)
+    assert joints[1] is not joints[0] and joints[3] is joints[2]  # rebuilt on a new rate only, not at every step
     assert [g["lr"] for la in b.layers for g in la.optimizer.param_groups] == pytest.approx([1e-4] * 6)  # 0.1 x the built 1e-3
